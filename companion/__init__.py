@@ -1,0 +1,1 @@
+"""ventnav companion daemon: route loading, compression, MAVLink link, guidance, zenoh and flight log."""
