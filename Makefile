@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.ventnav-installed
 
-.PHONY: demo test bench bench-compress bench-sitl clean
+.PHONY: demo test bench bench-compress bench-sitl bench-slow clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -18,7 +18,10 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q
 
-bench: bench-compress bench-sitl
+bench: bench-compress bench-sitl bench-slow
+
+bench-slow: $(STAMP)
+	$(PY) -m pytest -q -m slow
 
 bench-compress: $(STAMP)
 	$(PY) tests/benchmarks/bench_compress.py
