@@ -1,0 +1,232 @@
+"""Timed routes: the CSV format, its validation rules, and the `Route` type (pure: text in, Route out).
+
+A route is the planner's list of timed way-points ``P_j = (X_j, Y_j, Z_j) @ T_j`` (seed paper eq. 14) plus
+the heading ``Yaw_j`` of eq. (17).
+
+CSV format
+----------
+- The first non-comment line is the header and must be exactly ``t,x,y,z,yaw`` in this order (spaces
+  around names are ignored). Units: s, m north, m east, m depth (positive down), degrees clockwise from
+  north.
+- Every data row has exactly 5 comma-separated fields; each must be a finite decimal number.
+- Lines whose first non-blank character is ``#`` are comments; blank lines are skipped anywhere (so trailing
+  blank lines are fine). A leading UTF-8 byte-order mark is ignored. Line numbers in errors count every
+  physical line of the file, 1-based.
+- ``t`` must strictly increase (a repeated ``t`` is reported as a duplicate).
+- At least ``MIN_ROUTE_POINTS`` (4) rows and at most ``MAX_ROUTE_ROWS`` (100,000); the text may not exceed
+  ``MAX_ROUTE_BYTES``.
+- ``z`` must lie in [``MIN_DEPTH_M``, ``MAX_DEPTH_M``] and ``|x|``, ``|y|`` within ``MAX_HORIZONTAL_M`` (a local
+  NED frame further than that from its origin is meaningless).
+- ``yaw`` may be given wrapped (e.g. 350 then 10) or already unwrapped: a jump of more than 180 deg between
+  consecutive rows is taken as a wrap and removed, so ``Route.yaw_deg`` is always unwrapped.
+
+Every broken rule raises `protocols.errors.InputError` naming source, line, field and rule.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from protocols.errors import InputError
+
+# ---- format and limits -------------------------------------------------------------------------------
+COLUMNS = ("t", "x", "y", "z", "yaw")
+HEADER = ",".join(COLUMNS)
+MIN_ROUTE_POINTS = 4
+MAX_ROUTE_ROWS = 100_000
+MAX_ROUTE_BYTES = 16 * 1024 * 1024   # 100k rows of full-precision floats fit in about 9 MB
+MIN_DEPTH_M = 0.0                     # at the surface
+MAX_DEPTH_M = 11_000.0                # deepest ocean
+MAX_HORIZONTAL_M = 1_000_000.0        # 1000 km from the local origin
+YAW_WRAP_DEG = 180.0                  # a larger step between rows is a wrap
+COMMENT = "#"
+BOM = "\ufeff"
+
+
+def freeze_float_arrays(obj, names) -> None:
+    """Replace the named fields of a frozen dataclass by read-only float64 copies."""
+    for name in names:
+        a = np.array(getattr(obj, name), dtype=np.float64)
+        a.setflags(write=False)
+        object.__setattr__(obj, name, a)
+
+
+@dataclass(frozen=True, eq=False)
+class Route:
+    """A validated timed route; arrays are float64, shape (n,), read-only. ``yaw_deg`` is unwrapped."""
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    yaw_deg: np.ndarray
+    source: str = field(default="<memory>")
+
+    def __post_init__(self) -> None:
+        freeze_float_arrays(self, COLUMNS[:-1] + ("yaw_deg",))
+
+    @property
+    def n(self) -> int:
+        return int(self.t.shape[0])
+
+    def __len__(self) -> int:
+        return self.n
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(n, 3) NED positions [x, y, z]."""
+        return np.column_stack((self.x, self.y, self.z))
+
+    @property
+    def yaw_rad(self) -> np.ndarray:
+        """Unwrapped heading in radians (clockwise from north)."""
+        return np.radians(self.yaw_deg)
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0])
+
+    def subset(self, indices) -> "Route":
+        """The route through the given 0-based rows (validated like any other route)."""
+        idx = np.asarray(indices, dtype=np.intp)
+        return route_from_arrays(self.t[idx], self.x[idx], self.y[idx], self.z[idx], self.yaw_deg[idx],
+                                 source=self.source)
+
+    def to_csv(self) -> str:
+        """CSV text with header ``t,x,y,z,yaw``; shortest round-trip float repr, so it parses back exactly."""
+        rows = np.column_stack((self.t, self.x, self.y, self.z, self.yaw_deg)).tolist()
+        body = "\n".join(",".join(map(repr, row)) for row in rows)
+        return f"{HEADER}\n{body}\n"
+
+
+def parse_route_csv(text: str, source: str = "<memory>", *, max_rows: int = MAX_ROUTE_ROWS) -> Route:
+    """Parse and validate route CSV text (rules in the module docstring)."""
+    if len(text) > MAX_ROUTE_BYTES:
+        raise InputError(source, None, None, f"route is larger than the {MAX_ROUTE_BYTES} byte limit")
+    if text.startswith(BOM):
+        text = text[len(BOM):]
+    if not text.strip():
+        raise InputError(source, None, None, "file is empty (expected header t,x,y,z,yaw and at least "
+                                             f"{MIN_ROUTE_POINTS} rows)")
+    header_line: int | None = None
+    values: list[list[float]] = []
+    line_numbers: list[int] = []
+    for lineno, raw in enumerate(text.splitlines(), start=1):
+        line = raw.strip()
+        if not line or line.startswith(COMMENT):
+            continue
+        if header_line is None:
+            _check_header(line, source, lineno)
+            header_line = lineno
+            continue
+        if len(values) >= max_rows:
+            raise InputError(source, lineno, None, f"too many rows: more than {max_rows}")
+        values.append(_parse_row(line, source, lineno))
+        line_numbers.append(lineno)
+    if header_line is None:
+        raise InputError(source, None, None, "no header line (expected t,x,y,z,yaw)")
+    if not values:
+        raise InputError(source, header_line + 1, None,
+                         f"no data rows after the header (at least {MIN_ROUTE_POINTS} are needed)")
+    cols = np.array(values, dtype=np.float64).T
+    return _validated_route(*cols, source=source, lines=line_numbers)
+
+
+def route_from_arrays(t, x, y, z, yaw_deg, source: str = "<memory>") -> Route:
+    """A Route from arrays, under the same rules as the CSV (errors name the 1-based row instead of a line)."""
+    arrays = []
+    for name, a in zip(COLUMNS, (t, x, y, z, yaw_deg)):
+        try:
+            arr = np.asarray(a, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputError(source, None, name, "must be an array of numbers") from None
+        if arr.ndim != 1:
+            raise InputError(source, None, name, f"must be one-dimensional, got shape {arr.shape}")
+        arrays.append(arr)
+    n = arrays[0].shape[0]
+    for name, arr in zip(COLUMNS, arrays):
+        if arr.shape[0] != n:
+            raise InputError(source, None, name, f"has {arr.shape[0]} values but t has {n}")
+    if n > MAX_ROUTE_ROWS:
+        raise InputError(source, None, None, f"too many rows: {n} > {MAX_ROUTE_ROWS}")
+    for name, arr in zip(COLUMNS, arrays):
+        bad = np.flatnonzero(~np.isfinite(arr))
+        if bad.size:
+            raise InputError(source, None, name, f"row {bad[0] + 1}: {arr[bad[0]]!r} is not a finite number")
+    return _validated_route(*arrays, source=source, lines=None)
+
+
+# ---- rules ------------------------------------------------------------------------------------------
+def _check_header(line: str, source: str, lineno: int) -> None:
+    names = [name.strip() for name in line.split(",")]
+    if tuple(names) == COLUMNS:
+        return
+    for pos, name in enumerate(names):
+        if name not in COLUMNS:
+            raise InputError(source, lineno, name or f"column {pos + 1}",
+                             f"unknown column; the header must be exactly {HEADER}")
+    missing = [c for c in COLUMNS if c not in names]
+    if missing:
+        raise InputError(source, lineno, missing[0], f"missing column; the header must be exactly {HEADER}")
+    duplicated = [c for c in COLUMNS if names.count(c) > 1]
+    if duplicated:
+        raise InputError(source, lineno, duplicated[0], f"repeated column; the header must be exactly {HEADER}")
+    raise InputError(source, lineno, None, f"columns out of order: {','.join(names)}; the header must be "
+                                           f"exactly {HEADER}")
+
+
+def _parse_row(line: str, source: str, lineno: int) -> list[float]:
+    fields = line.split(",")
+    if len(fields) < len(COLUMNS):
+        raise InputError(source, lineno, COLUMNS[len(fields)],
+                         f"missing value: row has {len(fields)} fields, expected {len(COLUMNS)} ({HEADER})")
+    if len(fields) > len(COLUMNS):
+        raise InputError(source, lineno, None,
+                         f"extra values: row has {len(fields)} fields, expected {len(COLUMNS)} ({HEADER})")
+    row = []
+    for name, text in zip(COLUMNS, fields):
+        text = text.strip()
+        try:
+            value = float(text)
+        except ValueError:
+            raise InputError(source, lineno, name, f"{text!r} is not a number") from None
+        if not math.isfinite(value):
+            raise InputError(source, lineno, name, f"{text!r} is not a finite number (NaN/inf not allowed)")
+        row.append(value)
+    return row
+
+
+def _validated_route(t, x, y, z, yaw, *, source: str, lines: list[int] | None) -> Route:
+    """Rules shared by CSV and array input. ``lines[i]`` is the file line of row i (None: arrays)."""
+
+    def where(i: int) -> tuple[int | None, str]:
+        if lines is None:
+            return None, f"row {i + 1}: "
+        return lines[i], ""
+
+    n = t.shape[0]
+    if n < MIN_ROUTE_POINTS:
+        raise InputError(source, None, None, f"route has {n} points, at least {MIN_ROUTE_POINTS} are needed")
+    dt = np.diff(t)
+    bad = np.flatnonzero(dt <= 0.0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        line, prefix = where(i)
+        if dt[i - 1] == 0.0:
+            first = where(i - 1)[0]
+            also = f" (same as line {first})" if first is not None else f" (same as row {i})"
+            raise InputError(source, line, "t", f"{prefix}duplicate t {t[i]!r}{also}")
+        raise InputError(source, line, "t", f"{prefix}t must increase (previous {t[i - 1]!r}, here {t[i]!r})")
+    for name, arr, lo, hi in (("z", z, MIN_DEPTH_M, MAX_DEPTH_M),
+                              ("x", x, -MAX_HORIZONTAL_M, MAX_HORIZONTAL_M),
+                              ("y", y, -MAX_HORIZONTAL_M, MAX_HORIZONTAL_M)):
+        bad = np.flatnonzero((arr < lo) | (arr > hi))
+        if bad.size:
+            i = int(bad[0])
+            line, prefix = where(i)
+            raise InputError(source, line, name, f"{prefix}{arr[i]!r} is outside [{lo:g}, {hi:g}] m")
+    yaw_unwrapped = np.unwrap(yaw, discont=YAW_WRAP_DEG, period=360.0)
+    return Route(t=t, x=x, y=y, z=z, yaw_deg=yaw_unwrapped, source=source)
