@@ -2,20 +2,24 @@
 
 File problems (missing, a directory, unreadable, larger than `MAX_ROUTE_BYTES`, not UTF-8) become
 `protocols.errors.InputError` like every other input mistake. ``builtin`` / ``builtin:hydrothermal`` name the
-shipped route.
+shipped route. A mission TOML's ``route`` is relative to the TOML file's directory.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 from pathlib import Path
 
 from companion.builtin import BUILTIN_ROUTE_NAMES, load_builtin_route
 from protocols.errors import InputError
+from protocols.mission_config import MissionConfig, parse_mission_toml
 from protocols.route import MAX_ROUTE_BYTES, MAX_ROUTE_ROWS, Route, parse_route_csv
 
 log = logging.getLogger(__name__)
+
+MAX_MISSION_BYTES = 1024 * 1024
 
 
 def read_text_file(path: str | os.PathLike, max_bytes: int) -> str:
@@ -61,3 +65,19 @@ def load_route(path: str | os.PathLike, *, max_rows: int = MAX_ROUTE_ROWS) -> Ro
 def builtin_route() -> Route:
     """The shipped 215-point hydrothermal route (package data)."""
     return load_builtin_route()
+
+
+def load_mission(path: str | os.PathLike) -> MissionConfig:
+    """Load and validate a mission TOML; its ``route`` comes back resolved against the TOML's directory."""
+    config = parse_mission_toml(read_text_file(path, MAX_MISSION_BYTES), source=str(path))
+    if config.route_is_builtin:
+        return config
+    route = Path(config.route).expanduser()
+    if not route.is_absolute():
+        route = Path(path).resolve().parent / route
+    return dataclasses.replace(config, route=str(route))
+
+
+def load_mission_route(config: MissionConfig) -> Route:
+    """The route a (loaded) mission names."""
+    return load_route(config.route)

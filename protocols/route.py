@@ -8,7 +8,8 @@ CSV format
 - The first non-comment line is the header and must be exactly ``t,x,y,z,yaw`` in this order (spaces
   around names are ignored). Units: s, m north, m east, m depth (positive down), degrees clockwise from
   north.
-- Every data row has exactly 5 comma-separated fields; each must be a finite decimal number.
+- Every data row has exactly 5 comma-separated fields; each must be a finite decimal number in ASCII
+  (``1.5``, ``-2``, ``3e-2``; not ``nan``, ``inf``, ``1_000`` or non-ASCII digits). Lines end in LF or CRLF.
 - Lines whose first non-blank character is ``#`` are comments; blank lines are skipped anywhere (so trailing
   blank lines are fine). A leading UTF-8 byte-order mark is ignored. Line numbers in errors count every
   physical line of the file, 1-based.
@@ -114,7 +115,7 @@ def parse_route_csv(text: str, source: str = "<memory>", *, max_rows: int = MAX_
     header_line: int | None = None
     values: list[list[float]] = []
     line_numbers: list[int] = []
-    for lineno, raw in enumerate(text.splitlines(), start=1):
+    for lineno, raw in enumerate(text.split("\n"), start=1):     # lines as editors count them
         line = raw.strip()
         if not line or line.startswith(COMMENT):
             continue
@@ -155,7 +156,7 @@ def route_from_arrays(t, x, y, z, yaw_deg, source: str = "<memory>") -> Route:
     for name, arr in zip(COLUMNS, arrays):
         bad = np.flatnonzero(~np.isfinite(arr))
         if bad.size:
-            raise InputError(source, None, name, f"row {bad[0] + 1}: {arr[bad[0]]!r} is not a finite number")
+            raise InputError(source, None, name, f"row {bad[0] + 1}: {arr[bad[0]].item()!r} is not a finite number")
     return _validated_route(*arrays, source=source, lines=None)
 
 
@@ -190,6 +191,8 @@ def _parse_row(line: str, source: str, lineno: int) -> list[float]:
     for name, text in zip(COLUMNS, fields):
         text = text.strip()
         try:
+            if not text.isascii() or "_" in text:      # float() would take '1_0' and non-ASCII digits
+                raise ValueError(text)
             value = float(text)
         except ValueError:
             raise InputError(source, lineno, name, f"{text!r} is not a number") from None
@@ -218,8 +221,8 @@ def _validated_route(t, x, y, z, yaw, *, source: str, lines: list[int] | None) -
         if dt[i - 1] == 0.0:
             first = where(i - 1)[0]
             also = f" (same as line {first})" if first is not None else f" (same as row {i})"
-            raise InputError(source, line, "t", f"{prefix}duplicate t {t[i]!r}{also}")
-        raise InputError(source, line, "t", f"{prefix}t must increase (previous {t[i - 1]!r}, here {t[i]!r})")
+            raise InputError(source, line, "t", f"{prefix}duplicate t {t[i].item()!r}{also}")
+        raise InputError(source, line, "t", f"{prefix}t must increase (previous {t[i - 1].item()!r}, here {t[i].item()!r})")
     for name, arr, lo, hi in (("z", z, MIN_DEPTH_M, MAX_DEPTH_M),
                               ("x", x, -MAX_HORIZONTAL_M, MAX_HORIZONTAL_M),
                               ("y", y, -MAX_HORIZONTAL_M, MAX_HORIZONTAL_M)):
@@ -227,6 +230,6 @@ def _validated_route(t, x, y, z, yaw, *, source: str, lines: list[int] | None) -
         if bad.size:
             i = int(bad[0])
             line, prefix = where(i)
-            raise InputError(source, line, name, f"{prefix}{arr[i]!r} is outside [{lo:g}, {hi:g}] m")
+            raise InputError(source, line, name, f"{prefix}{arr[i].item()!r} is outside [{lo:g}, {hi:g}] m")
     yaw_unwrapped = np.unwrap(yaw, discont=YAW_WRAP_DEG, period=360.0)
     return Route(t=t, x=x, y=y, z=z, yaw_deg=yaw_unwrapped, source=source)
