@@ -1,0 +1,182 @@
+"""TOML configuration files of the SITL (vehicles, scenarios) read through one validation path.
+
+Every rule broken becomes ``protocols.errors.InputError`` naming the file, the line of the key (found in
+the text, since ``tomllib`` keeps no positions), the dotted field and the rule, so a user mistake is one
+clear line and never a traceback.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from protocols.errors import InputError
+
+_REQUIRED = object()
+
+
+def read_toml(path: str | Path) -> "ConfigTable":
+    """Parse a TOML file into a root ``ConfigTable``; missing file or bad syntax -> InputError."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(str(path), None, None, "file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(str(path), None, None, f"cannot read file ({exc.__class__.__name__})") from None
+    return parse_toml_text(text, str(path))
+
+
+def parse_toml_text(text: str, source: str) -> "ConfigTable":
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        message = str(exc)
+        match = re.search(r"\(at line (\d+), column \d+\)", message)
+        line = int(match.group(1)) if match else None
+        rule = re.sub(r"\s*\(at line \d+, column \d+\)", "", message) or "invalid TOML"
+        raise InputError(source, line, None, f"invalid TOML: {rule}") from None
+    return ConfigTable(data, source, text.splitlines(), ())
+
+
+class ConfigTable:
+    """One TOML table with typed, range-checked getters; ``finish()`` rejects keys nobody asked for."""
+
+    def __init__(self, data: dict, source: str, lines: list[str], path: tuple[str, ...],
+                 occurrence: int = 0) -> None:
+        self.data = data
+        self.source = source
+        self._lines = lines
+        self.path = path
+        self._occurrence = occurrence      # index among [[path]] array-of-tables headers
+        self._used: set[str] = set()
+
+    # -- locating keys in the text ------------------------------------------------------------------
+    def _field(self, key: str) -> str:
+        return ".".join(self.path + (key,))
+
+    def _table_span(self) -> tuple[int, int]:
+        """0-based [start, end) line range of this table's own body in the file."""
+        header = re.compile(r"^\s*\[\[?\s*" + r"\s*\.\s*".join(map(re.escape, self.path)) + r"\s*\]\]?\s*(#.*)?$")
+        any_header = re.compile(r"^\s*\[")
+        start = 0
+        if self.path:
+            seen = -1
+            for i, text in enumerate(self._lines):
+                if header.match(text):
+                    seen += 1
+                    if seen == self._occurrence:
+                        start = i + 1
+                        break
+            else:
+                return 0, 0
+        end = len(self._lines)
+        for i in range(start, len(self._lines)):
+            if any_header.match(self._lines[i]):
+                end = i
+                break
+        return start, end
+
+    def line_of(self, key: str | None = None) -> int | None:
+        """1-based line of ``key`` in this table (or of the table header when key is None)."""
+        start, end = self._table_span()
+        if key is None:
+            return start if self.path and start else None
+        pattern = re.compile(r"^\s*(" + re.escape(key) + r'|"' + re.escape(key) + r'")\s*=')
+        for i in range(start, end):
+            if pattern.match(self._lines[i]):
+                return i + 1
+        return self.line_of(None)
+
+    def error(self, key: str | None, rule: str) -> InputError:
+        return InputError(self.source, self.line_of(key), self._field(key) if key else ".".join(self.path) or None,
+                          rule)
+
+    # -- typed getters ------------------------------------------------------------------------------
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def _raw(self, key: str, default: Any) -> Any:
+        self._used.add(key)
+        if key not in self.data:
+            if default is _REQUIRED:
+                raise InputError(self.source, self.line_of(None), self._field(key), "required key is missing")
+            return default
+        return self.data[key]
+
+    def number(self, key: str, default: Any = _REQUIRED, *, minimum: float | None = None,
+               maximum: float | None = None, positive: bool = False) -> float:
+        value = self._raw(key, default)
+        if value is None:
+            return value
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.error(key, f"must be a number, got {type(value).__name__}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise self.error(key, "must be finite")
+        if positive and value <= 0.0:
+            raise self.error(key, f"must be > 0, got {value:g}")
+        if minimum is not None and value < minimum:
+            raise self.error(key, f"must be >= {minimum:g}, got {value:g}")
+        if maximum is not None and value > maximum:
+            raise self.error(key, f"must be <= {maximum:g}, got {value:g}")
+        return value
+
+    def integer(self, key: str, default: Any = _REQUIRED, *, minimum: int | None = None) -> int:
+        value = self._raw(key, default)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.error(key, f"must be an integer, got {type(value).__name__}")
+        if minimum is not None and value < minimum:
+            raise self.error(key, f"must be >= {minimum}, got {value}")
+        return value
+
+    def string(self, key: str, default: Any = _REQUIRED, *, choices: tuple[str, ...] | None = None) -> str:
+        value = self._raw(key, default)
+        if value is None:
+            return value
+        if not isinstance(value, str):
+            raise self.error(key, f"must be a string, got {type(value).__name__}")
+        if choices is not None and value not in choices:
+            raise self.error(key, f"must be one of {', '.join(choices)}; got '{value}'")
+        return value
+
+    def boolean(self, key: str, default: Any = _REQUIRED) -> bool:
+        value = self._raw(key, default)
+        if not isinstance(value, bool):
+            raise self.error(key, f"must be true or false, got {type(value).__name__}")
+        return value
+
+    def vector(self, key: str, length: int, default: Any = _REQUIRED) -> tuple[float, ...]:
+        value = self._raw(key, default)
+        if value is None:
+            return value
+        if (not isinstance(value, list) or len(value) != length
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
+            raise self.error(key, f"must be a list of {length} numbers")
+        if not all(math.isfinite(v) for v in value):
+            raise self.error(key, "must hold finite numbers")
+        return tuple(float(v) for v in value)
+
+    def table(self, key: str, *, required: bool = False) -> "ConfigTable | None":
+        value = self._raw(key, _REQUIRED if required else None)
+        if value is None:
+            return None
+        if not isinstance(value, dict):
+            raise self.error(key, "must be a table")
+        return ConfigTable(value, self.source, self._lines, self.path + (key,))
+
+    def tables(self, key: str) -> list["ConfigTable"]:
+        """An array of tables ``[[key]]`` (empty list when absent)."""
+        value = self._raw(key, [])
+        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+            raise self.error(key, "must be an array of tables [[...]]")
+        return [ConfigTable(v, self.source, self._lines, self.path + (key,), i) for i, v in enumerate(value)]
+
+    def finish(self) -> None:
+        """Reject keys this table does not know (a misspelt key must not be silently ignored)."""
+        for key in self.data:
+            if key not in self._used:
+                raise self.error(key, "unknown key")
