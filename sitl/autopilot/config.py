@@ -1,0 +1,102 @@
+"""Every autopilot gain and failsafe setting as a ``ParamDef``, and a fast attribute view of their values.
+
+ArduSub names and units are used where ArduSub has the parameter (FS_GCS_ENABLE, FS_GCS_TIMEOUT, FS_LEAK_ENABLE,
+FS_CRASH_CHECK, WPNAV_SPEED in cm/s, WPNAV_RADIUS in cm, SURFACE_DEPTH in cm, SYSID_MYGCS, ARMING_CHECK); the
+torpedo-specific loops (rudder, stern planes, propeller) have their own names in SI units (m, s, rad/m, rpm).
+"""
+
+from __future__ import annotations
+
+from sitl.params import ParamDef, ParameterStore
+
+# FS_GCS_ENABLE values (ArduSub Parameters.cpp)
+FS_GCS_DISABLED, FS_GCS_WARN_ONLY, FS_GCS_DISARM, FS_GCS_DEPTH_HOLD, FS_GCS_SURFACE = 0, 1, 2, 3, 4
+# FS_LEAK_ENABLE values (ArduSub)
+FS_LEAK_DISABLED, FS_LEAK_WARN_ONLY, FS_LEAK_SURFACE = 0, 1, 2
+# FS_CRASH_CHECK values (ArduSub)
+FS_CRASH_DISABLED, FS_CRASH_WARN_ONLY, FS_CRASH_DISARM = 0, 1, 2
+# FS_DEPTH_ENABLE values (ventnav: ArduSub has no depth envelope)
+FS_DEPTH_DISABLED, FS_DEPTH_WARN_ONLY, FS_DEPTH_HOLD, FS_DEPTH_SURFACE = 0, 1, 2, 3
+
+P = ParamDef
+AUTOPILOT_PARAMS: tuple[ParamDef, ...] = (
+    # --- heading loop: rudder = KP*e_psi + KI*int(e_psi) - KD*r, scaled by (SPD_GAIN_REF/U)^2 --------------
+    P("HDG_KP", 1.2, 0.0, 20.0, "Heading loop P gain (rad rudder per rad heading error)"),
+    P("HDG_KI", 0.02, 0.0, 5.0, "Heading loop I gain (rad rudder per rad*s)"),
+    P("HDG_KD", 2.0, 0.0, 50.0, "Heading loop yaw-rate damping (rad rudder per rad/s)"),
+    P("HDG_IMAX", 0.1, 0.0, 0.6, "Heading integrator limit (rad rudder)"),
+    P("HDG_ERR_MAX", 60.0, 5.0, 180.0, "Heading error used by the loop is clipped to this (deg)"),
+    # --- pitch loop (inner of the depth cascade): stern = KP*e_theta + KI*int - KD*q ---------------------
+    P("PITCH_KP", 2.0, 0.0, 20.0, "Pitch loop P gain (rad stern plane per rad pitch error)"),
+    P("PITCH_KI", 0.2, 0.0, 5.0, "Pitch loop I gain (rad stern per rad*s)"),
+    P("PITCH_KD", 1.5, 0.0, 20.0, "Pitch-rate damping (rad stern per rad/s)"),
+    P("PITCH_IMAX", 0.15, 0.0, 0.6, "Pitch integrator limit (rad stern)"),
+    P("PITCH_MAX", 20.0, 2.0, 45.0, "Largest pitch the depth loop commands (deg)"),
+    # --- depth loop (outer): theta_d = KP*(z - z_d) + KI*int - vz_ff/U ----------------------------------
+    P("DEPTH_KP", 0.15, 0.0, 5.0, "Depth loop P gain (rad pitch per m depth error)"),
+    P("DEPTH_KI", 0.01, 0.0, 1.0, "Depth loop I gain (rad pitch per m*s)"),
+    P("DEPTH_IMAX", 0.1, 0.0, 0.5, "Depth integrator limit (rad pitch)"),
+    # --- surge loop: rpm = SPD_FF*u_d + KP*e_u + KI*int(e_u) --------------------------------------------
+    P("SPD_FF", 610.0, 0.0, 3000.0, "Thrust=drag feed-forward (rpm per m/s surge; 1525 rpm ~ 2.5 m/s)"),
+    P("SPD_KP", 200.0, 0.0, 5000.0, "Surge loop P gain (rpm per m/s)"),
+    P("SPD_KI", 60.0, 0.0, 5000.0, "Surge loop I gain (rpm per m)"),
+    P("SPD_IMAX", 300.0, 0.0, 1525.0, "Surge integrator limit (rpm)"),
+    P("SPD_GAIN_REF", 1.5, 0.3, 3.0, "Speed at which fin gains are nominal; scaled by (ref/U)^2 (m/s)"),
+    P("SPD_MIN", 0.4, 0.0, 2.0, "Least surge the guidance commands, for fin authority (m/s)"),
+    # --- guidance ------------------------------------------------------------------------------------
+    P("WPNAV_SPEED", 150.0, 20.0, 300.0, "Cruise speed for waypoints and position targets (cm/s)"),
+    P("WPNAV_RADIUS", 300.0, 50.0, 5000.0, "Default waypoint acceptance radius (cm)"),
+    P("WPNAV_SPEED_UP", 50.0, 5.0, 200.0, "Largest commanded ascent rate (cm/s)"),
+    P("WPNAV_SPEED_DN", 50.0, 5.0, 200.0, "Largest commanded descent rate (cm/s)"),
+    P("LOS_LOOKAHEAD", 8.0, 1.0, 100.0, "Line-of-sight lookahead distance Delta (m)"),
+    P("LOIT_RADIUS", 10.0, 3.0, 200.0, "Radius of the hold orbit (m)"),
+    P("LOIT_SPEED", 0.8, 0.2, 2.5, "Surge speed while holding (m/s)"),
+    P("GUID_POS_GAIN", 0.2, 0.0, 5.0, "Pos+vel target: along/cross error to velocity gain (1/s)"),
+    P("CRAB_COMP", 1, 0, 1, "Correct heading for the measured sideslip (current) on tracks", True),
+    P("CRAB_TC", 5.0, 0.5, 60.0, "Sideslip estimate filter time constant (s)"),
+    P("PILOT_YAW_RATE", 15.0, 1.0, 90.0, "Heading rate at full yaw stick (deg/s)"),
+    # --- GUIDED target timeouts (ArduSub mode_guided.cpp) ------------------------------------------------
+    P("GUID_TIMEOUT", 3.0, 0.1, 60.0, "GUIDED position/velocity target lifetime (s)"),
+    P("GUID_ATT_TMO", 1.0, 0.1, 60.0, "GUIDED attitude target lifetime (s)"),
+    P("GUID_POS_EXPIRE", 1, 0, 1, "1: position targets expire too; 0: ArduSub, kept until reached", True),
+    # --- failsafes ----------------------------------------------------------------------------------
+    P("FS_GCS_ENABLE", FS_GCS_DISARM, 0, 4,
+      "GCS heartbeat loss: 0 off, 1 warn, 2 disarm, 3 depth hold, 4 surface", True),
+    P("FS_GCS_TIMEOUT", 5.0, 0.5, 120.0, "GCS heartbeat timeout (s)"),
+    P("SYSID_MYGCS", 0, 0, 255, "Controlling station system id; 0 accepts any station", True),
+    P("FS_LEAK_ENABLE", FS_LEAK_SURFACE, 0, 2, "Leak: 0 off, 1 warn, 2 surface", True),
+    P("FS_CRASH_CHECK", FS_CRASH_DISARM, 0, 2, "Crash check: 0 off, 1 warn, 2 disarm", True),
+    P("FS_CRASH_ANGLE", 30.0, 5.0, 90.0, "Crash: pitch error or roll beyond this (deg)"),
+    P("FS_CRASH_TIME", 2.0, 0.1, 30.0, "Crash: for this long (s)"),
+    P("FS_CRASH_ALT", 0.2, 0.0, 5.0, "Crash: altitude above seabed below this is contact (m)"),
+    P("FS_DEPTH_ENABLE", FS_DEPTH_SURFACE, 0, 3,
+      "Max depth: 0 off, 1 warn, 2 hold shallower, 3 surface", True),
+    P("FS_DEPTH_MAX", 100.0, 1.0, 6000.0, "Depth envelope (m)"),
+    P("FS_DEPTH_MARGIN", 2.0, 0.1, 100.0, "Depth targets stay this far above FS_DEPTH_MAX (m)"),
+    P("FS_PILOT_TIMEOUT", 3.0, 0.1, 30.0, "Sticks count as centred after no MANUAL_CONTROL for (s)"),
+    P("SURFACE_DEPTH", -20.0, -100.0, 0.0, "Depth at which the vehicle counts as surfaced (cm, negative)"),
+    P("ARMING_CHECK", 1, 0, 1, "Pre-arm checks: 1 on, 0 off", True),
+)
+
+
+class Config:
+    """Parameter values as attributes (``cfg.HDG_KP``), kept in sync with a ParameterStore.
+
+    The inner loops run every 0.02 s; attribute reads are much cheaper than dictionary lookups by name.
+    """
+
+    def __init__(self, store: ParameterStore) -> None:
+        for d in AUTOPILOT_PARAMS:
+            store.define(d)
+        for name in store.names():
+            setattr(self, name, store.get(name))
+        store.on_change(self._changed)
+
+    def _changed(self, name: str, value: float) -> None:
+        setattr(self, name, value)
+
+
+def define_autopilot_params(store: ParameterStore) -> ParameterStore:
+    for d in AUTOPILOT_PARAMS:
+        store.define(d)
+    return store

@@ -1,0 +1,651 @@
+"""The ArduSub-like autopilot of a torpedo AUV: modes, GUIDED targets, AUTO missions, failsafes, inner loops.
+
+Modes (ArduSub numbers, ``protocols.ardusub.SubMode``) and how an under-actuated torpedo realises them:
+
+* MANUAL 19: sticks drive the actuators directly: x -> propeller (+-max rpm), r -> rudder, z (500 = centre)
+  -> stern planes (stick up = nose up). y (lateral) has no actuator and is ignored.
+* STABILIZE 0: attitude hold with manual throttle: heading hold (yaw stick = heading rate, PILOT_YAW_RATE at
+  full stick), pitch from the z stick (centre = level, full = +-PITCH_MAX), propeller from x as in MANUAL.
+* ALT_HOLD 2 (depth hold): heading hold as STABILIZE, depth hold (z stick = depth rate up to
+  WPNAV_SPEED_UP/DN), surge speed from x (centre = LOIT_SPEED; a torpedo needs way on to hold depth).
+* SURFACE 9: heading hold, climb with the depth loop at cruise speed; once shallower than SURFACE_DEPTH
+  ("Surfaced") the propeller stops and the fins centre; if it sinks 0.5 m again it climbs again.
+* GUIDED 4: fly the latest target (see ``sitl.autopilot.guided``); without one, or after it expires, hold.
+* AUTO 3: fly the uploaded mission (``sitl.autopilot.mission``); at the end hold at the last waypoint.
+* POSHOLD 16: hold where the mode was entered.
+
+"Hold" for a torpedo, which cannot hover: orbit the hold point clockwise at LOIT_RADIUS and LOIT_SPEED at the
+hold depth (depth hold + circle guidance), with the heading corrected for the measured sideslip so the
+orbit holds in a current. Position/velocity GUIDED targets expire after GUID_TIMEOUT (3 s), attitude
+targets after GUID_ATT_TMO (1 s) (ArduSub mode_guided.cpp); then the vehicle holds where it is.
+
+The loops: heading -> rudder (PID with rate damping), depth -> pitch -> stern planes (cascade), surge ->
+propeller (thrust=drag feed-forward + PI); fins gain-scheduled with speed. ``update`` is plain float math.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import deque
+
+from protocols.ardusub import SubMode
+from protocols.geo import DEFAULT_HOME
+from sitl.autopilot.config import Config
+from sitl.autopilot.controllers import (
+    DepthController, HeadingController, PitchController, SurgeController, clamp, wrap_2pi, wrap_pi,
+)
+from sitl.autopilot.failsafe import (
+    ACTION_DEPTH_HOLD, ACTION_DISARM, ACTION_SURFACE, FailsafeEvent, FailsafeMonitor,
+)
+from sitl.autopilot.guidance import (
+    approach_speed, course_from_velocity, heading_from_course, los_to_point, orbit_course,
+)
+from sitl.autopilot.guided import (
+    KIND_ATTITUDE, KIND_DEPTH, KIND_POSITION, KIND_POSVEL, KIND_VELOCITY, GuidedTarget, decode_attitude,
+    decode_global, decode_local,
+)
+from sitl.autopilot.mission import PHASE_DONE, MissionExecutor, convert_items
+from sitl.autopilot.types import (
+    MAV_RESULT_DENIED, MAV_RESULT_FAILED, MAV_RESULT_TEMPORARILY_REJECTED, MAV_RESULT_UNSUPPORTED,
+    MAV_SEVERITY_CRITICAL, MAV_SEVERITY_INFO, MAV_SEVERITY_NOTICE, MAV_SEVERITY_WARNING, MAV_STATE_ACTIVE,
+    MAV_STATE_BOOT, MAV_STATE_CRITICAL, MAV_STATE_STANDBY, ACC_IGNORE, VEL_IGNORE, YAW_IGNORE,
+    YAW_RATE_IGNORE, Z_IGNORE, AutopilotStatus, CommandResult, FailsafeFlags, MissionItem, PositionTarget,
+    SERVO_PWM_MAX, SERVO_PWM_MIN, SERVO_PWM_TRIM,
+)
+from sitl.params import ParameterStore
+from sitl.plant import ActuatorCommand
+
+log = logging.getLogger(__name__)
+
+# The plant's stern-plane convention (sitl/vehicle.py): positive delta_s pitches the bow DOWN. The pitch
+# loop computes a nose-up fin demand, so the command sent is its negative.
+STERN_NOSE_UP_SIGN = -1.0
+
+SUPPORTED_MODES = (SubMode.MANUAL, SubMode.STABILIZE, SubMode.ALT_HOLD, SubMode.AUTO, SubMode.GUIDED,
+                   SubMode.SURFACE, SubMode.POSHOLD)
+STATUSTEXT_MAX = 50
+STATUSTEXT_QUEUE = 64
+STICK_INVALID = 32767             # MANUAL_CONTROL: INT16_MAX marks an axis as unused
+STICK_DEADZONE = 50               # of 1000
+SURFACE_RESUME_M = 0.5
+TRACK_MIN_SPEED = 0.05            # m/s: slower horizontal velocity targets are treated as "no course"
+DT_MAX = 0.5
+
+# vertical / lateral / thrust control kinds
+V_DEPTH, V_PITCH, V_STERN = "depth", "pitch", "stern"
+L_HEADING, L_RUDDER = "heading", "rudder"
+T_SPEED, T_RPM = "speed", "rpm"
+
+
+class Autopilot:
+    """ArduSub-like flight controller for a torpedo AUV (see the module docstring for the modes)."""
+
+    def __init__(self, params: ParameterStore | None = None, *, vehicle=None,
+                 home: tuple[float, float, float] = DEFAULT_HOME) -> None:
+        self.params = params if params is not None else ParameterStore()
+        self.cfg = Config(self.params)
+        self.home = tuple(float(v) for v in home)
+        self.max_rpm = float(getattr(vehicle, "max_rpm", 1525.0))
+        self.max_rudder = float(getattr(vehicle, "max_rudder_rad", math.radians(15.0)))
+        self.max_stern = float(getattr(vehicle, "max_stern_rad", math.radians(15.0)))
+        self.mode: SubMode = SubMode.MANUAL
+        self.armed = False
+        self.heading_loop = HeadingController()
+        self.pitch_loop = PitchController()
+        self.depth_loop = DepthController()
+        self.surge_loop = SurgeController()
+        self.failsafe = FailsafeMonitor()
+        self.mission_exec = MissionExecutor(self._say)
+        self._texts: deque[tuple[int, str]] = deque(maxlen=STATUSTEXT_QUEUE)
+        self._sensors = None
+        self._t_last: float | None = None
+        self._now = 0.0
+        self._pilot = (0, 0, 500, 0)
+        self._pilot_t = -math.inf
+        self._sideslip = 0.0
+        self.guided: GuidedTarget | None = None
+        self._guided_reached = False
+        self.target_timeout = False
+        self._surfaced = False
+        self.speed_override = 0.0
+        self._reset_demands()
+        self._cmd = (0.0, 0.0, 0.0)
+
+    # ==== contract: state ===========================================================================
+    @property
+    def system_status(self) -> int:
+        if self.failsafe.any:
+            return MAV_STATE_CRITICAL
+        if self.armed:
+            return MAV_STATE_ACTIVE
+        return MAV_STATE_STANDBY if self._sensors is not None else MAV_STATE_BOOT
+
+    @property
+    def mission(self) -> list[MissionItem]:
+        return list(self.mission_exec.items)
+
+    @property
+    def mission_current(self) -> int:
+        return self.mission_exec.current
+
+    @property
+    def mission_last_reached(self) -> int:
+        """Sequence number of the last waypoint reached (-1: none); for MISSION_ITEM_REACHED."""
+        return self.mission_exec.last_reached
+
+    def drain_statustext(self) -> list[tuple[int, str]]:
+        out = list(self._texts)
+        self._texts.clear()
+        return out
+
+    def _say(self, severity: int, text: str) -> None:
+        text = text[:STATUSTEXT_MAX]
+        log.info("statustext %d: %s", severity, text)
+        self._texts.append((severity, text))
+
+    # ==== contract: commands ==========================================================================
+    def arm(self, now: float, force: bool = False) -> CommandResult:
+        if self.armed:
+            return CommandResult.ok("already armed")
+        s = self._sensors
+        if not force and self.cfg.ARMING_CHECK:
+            reason = None
+            if s is None:
+                return self._refuse_arm("Arm: no sensor data yet", MAV_RESULT_TEMPORARILY_REJECTED)
+            if s.leak:
+                reason = "Arm: leak detected"
+            elif not all(math.isfinite(v) for v in (s.depth_m, s.yaw_rad, s.pitch_rad, s.nav_x, s.nav_y)):
+                reason = "Arm: navigation not healthy"
+            elif s.depth_m > self.cfg.FS_DEPTH_MAX:
+                reason = "Arm: deeper than FS_DEPTH_MAX"
+            if reason is not None:
+                return self._refuse_arm(reason, MAV_RESULT_DENIED)
+        if s is None:
+            return self._refuse_arm("Arm: no sensor data yet", MAV_RESULT_TEMPORARILY_REJECTED)
+        self.armed = True
+        self.failsafe.reset_crash()
+        self._reset_loops()
+        self._enter_mode(self.mode, now)
+        self._say(MAV_SEVERITY_INFO, "Armed" + (" (forced)" if force else ""))
+        return CommandResult.ok()
+
+    def _refuse_arm(self, reason: str, result: int) -> CommandResult:
+        self._say(MAV_SEVERITY_CRITICAL, reason)
+        return CommandResult.denied(reason, result)
+
+    def disarm(self, now: float, force: bool = False) -> CommandResult:
+        if not self.armed:
+            return CommandResult.ok("already disarmed")
+        self._disarm("Disarmed")
+        return CommandResult.ok()
+
+    def _disarm(self, text: str, severity: int = MAV_SEVERITY_INFO) -> None:
+        self.armed = False
+        self._reset_loops()
+        self._cmd = (0.0, 0.0, 0.0)
+        self._say(severity, text)
+
+    def set_mode(self, now: float, mode: int) -> CommandResult:
+        try:
+            m = SubMode(int(mode))
+        except (ValueError, TypeError):
+            return CommandResult.denied(f"unknown mode {mode!r}")
+        if m not in SUPPORTED_MODES:
+            return CommandResult.denied(f"mode {m.name} not supported by this vehicle", MAV_RESULT_UNSUPPORTED)
+        if m == SubMode.AUTO and not self.mission_exec.flyable:
+            return CommandResult.denied("AUTO needs a mission (home + 1 item)", MAV_RESULT_FAILED)
+        if m in (SubMode.GUIDED, SubMode.AUTO, SubMode.POSHOLD, SubMode.ALT_HOLD, SubMode.SURFACE) \
+                and self._sensors is None:
+            return CommandResult.denied("no navigation data yet", MAV_RESULT_TEMPORARILY_REJECTED)
+        self._enter_mode(m, now)
+        return CommandResult.ok()
+
+    def change_speed(self, now: float, speed_type: int, speed: float) -> CommandResult:
+        """MAV_CMD_DO_CHANGE_SPEED as ArduSub handles it: ground/air speed types only, speed > 0 (m/s)."""
+        if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0.0):
+            return CommandResult.denied("speed must be > 0")
+        if int(speed_type) not in (0, 1):
+            return CommandResult.denied("only airspeed/groundspeed types are supported")
+        self.speed_override = min(float(speed), self._max_speed())
+        self.mission_exec.speed_override = self.speed_override
+        return CommandResult.ok()
+
+    def manual_control(self, now: float, x: int, y: int, z: int, r: int, buttons: int = 0) -> None:
+        def axis(v, lo, hi, centre):
+            try:
+                v = int(v)
+            except (TypeError, ValueError, OverflowError):
+                return centre
+            return centre if v == STICK_INVALID else max(lo, min(hi, v))
+        self._pilot = (axis(x, -1000, 1000, 0), axis(y, -1000, 1000, 0), axis(z, 0, 1000, 500),
+                       axis(r, -1000, 1000, 0))
+        self._pilot_t = now
+
+    def gcs_heartbeat(self, now: float, sysid: int) -> None:
+        my = int(self.cfg.SYSID_MYGCS)
+        if my == 0 or sysid == my:
+            self.failsafe.gcs_heartbeat(now)
+
+    # ---- GUIDED ----------------------------------------------------------------------------------
+    def set_position_target_local(self, now: float, *, type_mask: int, frame: int, x, y, z, vx, vy, vz, afx,
+                                  afy, afz, yaw, yaw_rate) -> CommandResult:
+        if self.mode != SubMode.GUIDED:
+            return CommandResult.denied("position targets need GUIDED mode")
+        s = self._sensors
+        if s is None:
+            return CommandResult.denied("no navigation data yet", MAV_RESULT_TEMPORARILY_REJECTED)
+        t = decode_local(now, type_mask=int(type_mask), frame=int(frame), x=x, y=y, z=z, vx=vx, vy=vy, vz=vz,
+                         yaw=yaw, yaw_rate=yaw_rate, pos_x=s.nav_x, pos_y=s.nav_y, pos_z=s.depth_m,
+                         psi=s.yaw_rad)
+        return self._accept_target(t, now)
+
+    def set_position_target_global(self, now: float, *, type_mask: int, frame: int, lat_deg, lon_deg, alt_m,
+                                   vx, vy, vz, afx, afy, afz, yaw, yaw_rate) -> CommandResult:
+        mask = int(type_mask)
+        if self.mode == SubMode.ALT_HOLD:
+            if mask & Z_IGNORE:
+                return CommandResult.denied("ALT_HOLD accepts only a depth (z) target")
+            if not (isinstance(alt_m, (int, float)) and math.isfinite(alt_m)):
+                return CommandResult.denied("field alt is not finite")
+            return self._accept_depth_hold(-float(alt_m))
+        if self.mode != SubMode.GUIDED:
+            return CommandResult.denied("global targets need GUIDED (or ALT_HOLD for depth)")
+        if self._sensors is None:
+            return CommandResult.denied("no navigation data yet", MAV_RESULT_TEMPORARILY_REJECTED)
+        t = decode_global(now, type_mask=mask, frame=int(frame), lat_deg=lat_deg, lon_deg=lon_deg, alt_m=alt_m,
+                          vx=vx, vy=vy, vz=vz, home=self.home)
+        return self._accept_target(t, now)
+
+    def set_attitude_target(self, now: float, *, type_mask: int, q, body_roll_rate=0.0, body_pitch_rate=0.0,
+                            body_yaw_rate=0.0, thrust=0.5) -> CommandResult:
+        if self.mode != SubMode.GUIDED:
+            return CommandResult.denied("attitude targets need GUIDED mode")
+        t = decode_attitude(now, type_mask=int(type_mask), q=q, thrust=thrust)
+        return self._accept_target(t, now)
+
+    def _accept_target(self, t: GuidedTarget | CommandResult, now: float) -> CommandResult:
+        if isinstance(t, CommandResult):
+            return t
+        limit = self._depth_limit()
+        if t.kind in (KIND_POSITION, KIND_POSVEL, KIND_DEPTH) and t.z > limit:
+            return CommandResult.denied(f"target depth {t.z:.1f} m beyond envelope {limit:.1f} m")
+        previous = self.guided
+        if t.kind == KIND_VELOCITY:
+            # the depth reference integrates vz: continue from the running reference, not from the sensor
+            keep = previous is not None and previous.kind == KIND_VELOCITY
+            t.z = previous.z if keep else self._sensors.depth_m
+        if t.yaw is None and t.yaw_rate is not None:
+            t.yaw = previous.yaw if (previous is not None and previous.yaw is not None) else self._ref_heading
+        self.guided = t
+        self._guided_reached = False
+        self.target_timeout = False
+        return CommandResult.ok()
+
+    def _accept_depth_hold(self, depth: float) -> CommandResult:
+        limit = self._depth_limit()
+        if depth > limit:
+            return CommandResult.denied(f"target depth {depth:.1f} m beyond envelope {limit:.1f} m")
+        self._ref_depth = max(0.0, depth)
+        return CommandResult.ok()
+
+    # ---- missions --------------------------------------------------------------------------------
+    def set_mission(self, items: list[MissionItem]) -> CommandResult:
+        steps = convert_items(list(items), self.home, self._depth_limit())
+        if isinstance(steps, CommandResult):
+            return steps
+        self.mission_exec.load(items, steps)
+        if self.mode == SubMode.AUTO and self._sensors is not None:
+            if self.mission_exec.flyable:
+                s = self._sensors
+                self.mission_exec.start(s.nav_x, s.nav_y, s.depth_m)
+            else:
+                self._say(MAV_SEVERITY_WARNING, "Mission cleared: holding")
+        return CommandResult.ok()
+
+    def set_mission_current(self, seq: int) -> CommandResult:
+        r = self.mission_exec.set_current(int(seq))
+        if r.accepted and self.mode == SubMode.AUTO and self._sensors is not None:
+            s = self._sensors
+            self.mission_exec.start(s.nav_x, s.nav_y, s.depth_m)
+        return r
+
+    # ==== the control step ==========================================================================
+    def observe(self, now: float, sensors) -> None:
+        """Take sensor readings without running the loops (the Simulator primes the autopilot with this)."""
+        self._sensors = sensors
+        self._t_last = now
+        self._now = now
+
+    def update(self, now: float, sensors):
+        """One autopilot cycle: failsafes, mode guidance, inner loops -> ActuatorCommand."""
+        dt = 0.0 if self._t_last is None else clamp(now - self._t_last, 0.0, DT_MAX)
+        self._t_last = now
+        self._now = now
+        s = self._sensors = sensors
+        self._update_sideslip(s, dt)
+        pitch_error = (self._ref_pitch - s.pitch_rad) if self._vertical != V_STERN and self.armed else None
+        events = self.failsafe.check(now, s, self.cfg, armed=self.armed, manual=self.mode == SubMode.MANUAL,
+                                     pitch_error=pitch_error)
+        for ev in events:
+            self._apply_failsafe(ev, now)
+        if not self.armed:
+            self._cmd = (0.0, 0.0, 0.0)
+            return ActuatorCommand(0.0, 0.0, 0.0)
+        self._run_mode(now, s, dt)
+        rudder, stern, rpm = self._inner_loops(s, dt)
+        self._cmd = (rudder, stern, rpm)
+        return ActuatorCommand(rudder, stern, rpm)
+
+    def _update_sideslip(self, s, dt: float) -> None:
+        """Low-pass estimate of the sideslip over ground beta = atan2(v, u), on straight runs only."""
+        if dt <= 0.0 or s.dvl_u < 0.3 or abs(s.r) > 0.05:
+            return
+        beta = math.atan2(s.dvl_v, s.dvl_u)
+        self._sideslip += (beta - self._sideslip) * min(1.0, dt / self.cfg.CRAB_TC)
+
+    def _inner_loops(self, s, dt: float) -> tuple[float, float, float]:
+        cfg = self.cfg
+        speed = s.dvl_u
+        if self._lateral == L_HEADING:
+            rudder = self.heading_loop.update(cfg, self._ref_heading, s.yaw_rad, s.r, speed, dt, self.max_rudder)
+        else:
+            rudder = clamp(self._direct_rudder, -self.max_rudder, self.max_rudder)
+        if self._vertical == V_STERN:
+            stern = clamp(self._direct_stern, -self.max_stern, self.max_stern)
+        else:
+            if self._vertical == V_DEPTH:
+                z_d = clamp(self._ref_depth, self._min_depth_ref, self._depth_limit())
+                self._ref_pitch = self.depth_loop.update(cfg, z_d, s.depth_m, self._ref_vz, speed, dt)
+            nose_up = self.pitch_loop.update(cfg, self._ref_pitch, s.pitch_rad, s.q, speed, dt, self.max_stern)
+            stern = STERN_NOSE_UP_SIGN * nose_up
+        if self._thrust == T_SPEED:
+            rpm = self.surge_loop.update(cfg, self._ref_surge, s.dvl_u, dt, self.max_rpm)
+        else:
+            rpm = clamp(self._direct_rpm, -self.max_rpm, self.max_rpm)
+        return rudder, stern, rpm
+
+    # ==== modes =====================================================================================
+    def _reset_demands(self) -> None:
+        self._lateral, self._vertical, self._thrust = L_RUDDER, V_STERN, T_RPM
+        self._direct_rudder = self._direct_stern = self._direct_rpm = 0.0
+        self._ref_heading = self._ref_depth = self._ref_pitch = self._ref_vz = self._ref_surge = 0.0
+        self._min_depth_ref = 0.0
+        self._hold = (0.0, 0.0, 0.0, 0.0)         # x, y, depth, radius (0 = LOIT_RADIUS)
+        self._target_bearing = self._wp_dist = self._xtrack = 0.0
+        self._position_target: PositionTarget | None = None
+
+    def _reset_loops(self) -> None:
+        self.heading_loop.reset()
+        self.pitch_loop.reset()
+        self.depth_loop.reset()
+        self.surge_loop.reset()
+
+    def _enter_mode(self, mode: SubMode, now: float) -> None:
+        changed = mode != self.mode
+        self.mode = mode
+        s = self._sensors
+        self.guided = None
+        self.target_timeout = False
+        self._surfaced = False
+        self._position_target = None
+        self._min_depth_ref = 0.0
+        if s is not None:
+            self._ref_heading = wrap_2pi(s.yaw_rad)
+            self._ref_depth = s.depth_m
+            self._ref_pitch = 0.0
+            self._ref_vz = 0.0
+            self._set_hold(s.nav_x, s.nav_y, s.depth_m)
+            if mode == SubMode.AUTO:
+                if self.mission_exec.phase == PHASE_DONE:
+                    self.mission_exec.current = 1
+                self.mission_exec.start(s.nav_x, s.nav_y, s.depth_m)
+        if changed:
+            log.info("mode -> %s", mode.name)
+
+    def _set_hold(self, x: float, y: float, depth: float, radius: float = 0.0) -> None:
+        self._hold = (x, y, max(0.0, min(depth, self._depth_limit())), radius)
+
+    def _run_mode(self, now: float, s, dt: float) -> None:
+        m = self.mode
+        if m == SubMode.GUIDED:
+            self._run_guided(now, s, dt)
+        elif m == SubMode.AUTO:
+            self._run_auto(now, s)
+        elif m == SubMode.ALT_HOLD:
+            self._run_alt_hold(now, s, dt)
+        elif m == SubMode.STABILIZE:
+            self._run_stabilize(now, s, dt)
+        elif m == SubMode.SURFACE:
+            self._run_surface(s)
+        elif m == SubMode.POSHOLD:
+            self._fly_hold(s)
+        else:
+            self._run_manual(now)
+
+    def _sticks(self, now: float) -> tuple[int, int, int, int]:
+        if now - self._pilot_t > self.cfg.FS_PILOT_TIMEOUT:
+            return 0, 0, 500, 0
+        return self._pilot
+
+    def _pilot_heading(self, now: float, dt: float) -> None:
+        r = self._sticks(now)[3]
+        if abs(r) > STICK_DEADZONE:
+            self._ref_heading = wrap_2pi(self._ref_heading + math.radians(self.cfg.PILOT_YAW_RATE) * r / 1000.0 * dt)
+        self._lateral = L_HEADING
+
+    def _run_manual(self, now: float) -> None:
+        x, _, z, r = self._sticks(now)
+        self._lateral, self._vertical, self._thrust = L_RUDDER, V_STERN, T_RPM
+        self._direct_rpm = x / 1000.0 * self.max_rpm
+        self._direct_rudder = r / 1000.0 * self.max_rudder
+        self._direct_stern = STERN_NOSE_UP_SIGN * (z - 500) / 500.0 * self.max_stern
+
+    def _run_stabilize(self, now: float, s, dt: float) -> None:
+        x, _, z, _ = self._sticks(now)
+        self._pilot_heading(now, dt)
+        self._vertical, self._thrust = V_PITCH, T_RPM
+        self._ref_pitch = (z - 500) / 500.0 * math.radians(self.cfg.PITCH_MAX)
+        self._direct_rpm = x / 1000.0 * self.max_rpm
+
+    def _run_alt_hold(self, now: float, s, dt: float) -> None:
+        x, _, z, _ = self._sticks(now)
+        cfg = self.cfg
+        self._pilot_heading(now, dt)
+        self._vertical, self._thrust = V_DEPTH, T_SPEED
+        climb = (z - 500) / 500.0
+        if abs(z - 500) > STICK_DEADZONE / 2:
+            rate = climb * (cfg.WPNAV_SPEED_UP if climb > 0 else cfg.WPNAV_SPEED_DN) * 0.01
+            self._ref_vz = -rate
+            self._ref_depth = clamp(self._ref_depth - rate * dt, 0.0, self._depth_limit())
+        else:
+            self._ref_vz = 0.0
+        vmax = self._max_speed()
+        self._ref_surge = cfg.LOIT_SPEED + (vmax - cfg.LOIT_SPEED) * x / 1000.0 if x >= 0 else \
+            cfg.LOIT_SPEED * (1.0 + x / 1000.0)
+
+    def _run_surface(self, s) -> None:
+        cfg = self.cfg
+        surfaced_at = -cfg.SURFACE_DEPTH * 0.01
+        if s.depth_m <= surfaced_at and not self._surfaced:
+            self._surfaced = True
+            self._say(MAV_SEVERITY_NOTICE, "Surfaced")
+        elif self._surfaced and s.depth_m > surfaced_at + SURFACE_RESUME_M:
+            self._surfaced = False
+        if self._surfaced:
+            self._lateral, self._vertical, self._thrust = L_RUDDER, V_STERN, T_RPM
+            self._direct_rudder = self._direct_stern = self._direct_rpm = 0.0
+            return
+        self._lateral, self._vertical, self._thrust = L_HEADING, V_DEPTH, T_SPEED
+        self._min_depth_ref = -1.0              # aim above the surface so the hull breaks it
+        self._ref_depth, self._ref_vz = -1.0, 0.0
+        self._ref_surge = cfg.WPNAV_SPEED * 0.01
+
+    def _track(self, course: float, surge: float, depth: float, vz_ff: float) -> None:
+        """Follow a ground course (crab-compensated) at a surge speed and a depth reference."""
+        self._lateral, self._vertical, self._thrust = L_HEADING, V_DEPTH, T_SPEED
+        beta = self._sideslip if self.cfg.CRAB_COMP else 0.0
+        self._ref_heading = heading_from_course(course, beta)
+        self._ref_surge = surge
+        self._ref_depth = depth
+        self._ref_vz = vz_ff
+
+    def _steady(self, heading: float, surge: float, depth: float, vz_ff: float) -> None:
+        """Hold a heading (not a course) at a surge speed and a depth reference."""
+        self._lateral, self._vertical, self._thrust = L_HEADING, V_DEPTH, T_SPEED
+        self._ref_heading, self._ref_surge, self._ref_depth, self._ref_vz = heading, surge, depth, vz_ff
+
+    def _fly_hold(self, s) -> None:
+        hx, hy, hz, radius = self._hold
+        cfg = self.cfg
+        r = radius if radius > 0.0 else cfg.LOIT_RADIUS
+        course, _ = orbit_course(s.nav_x, s.nav_y, hx, hy, r, max(r * 0.5, 2.0))
+        self._track(course, cfg.LOIT_SPEED, hz, 0.0)
+        self._target_bearing, self._wp_dist = los_to_point(s.nav_x, s.nav_y, hx, hy)
+        self._xtrack = 0.0
+
+    def _run_auto(self, now: float, s) -> None:
+        d = self.mission_exec.update(now, s.nav_x, s.nav_y, s.depth_m, self.cfg)
+        if d.holding:
+            self._hold = (d.hold_x, d.hold_y, min(d.depth, self._depth_limit()), d.hold_radius)
+            self._fly_hold(s)
+        else:
+            self._track(d.course, d.surge, d.depth, d.vz_ff)
+            self._target_bearing, self._wp_dist, self._xtrack = d.target_bearing, d.wp_dist, d.xtrack
+        self._position_target = PositionTarget(VEL_IGNORE | ACC_IGNORE | YAW_IGNORE | YAW_RATE_IGNORE,
+                                               d.target_x, d.target_y, d.target_z, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    # ---- GUIDED execution ----------------------------------------------------------------------------
+    def _guided_expired(self, t: GuidedTarget, now: float) -> bool:
+        cfg = self.cfg
+        if t.kind == KIND_ATTITUDE:
+            return now - t.t_set > cfg.GUID_ATT_TMO
+        if t.kind in (KIND_POSITION, KIND_DEPTH) and not cfg.GUID_POS_EXPIRE:
+            return False
+        return now - t.t_set > cfg.GUID_TIMEOUT
+
+    def _run_guided(self, now: float, s, dt: float) -> None:
+        t = self.guided
+        if t is not None and self._guided_expired(t, now):
+            self.guided = t = None
+            self.target_timeout = True
+            self._set_hold(s.nav_x, s.nav_y, s.depth_m)
+            self._say(MAV_SEVERITY_WARNING, "GUIDED target timeout: holding")
+        if t is None:
+            self._position_target = None
+            self._fly_hold(s)
+            return
+        cfg = self.cfg
+        vmax = self._max_speed()
+        cruise = self._cruise()
+        kind = t.kind
+        if t.yaw_rate is not None and t.yaw is not None:
+            t.yaw = wrap_2pi(t.yaw + t.yaw_rate * dt)
+        if kind == KIND_POSITION:
+            bearing, dist = los_to_point(s.nav_x, s.nav_y, t.x, t.y)
+            radius = cfg.WPNAV_RADIUS * 0.01
+            if dist <= radius and not self._guided_reached:
+                self._guided_reached = True
+                self._set_hold(t.x, t.y, t.z)
+            if self._guided_reached:
+                self._fly_hold(s)
+            else:
+                self._track(bearing, approach_speed(dist, radius, cruise, cfg.LOIT_SPEED), t.z, 0.0)
+                self._target_bearing, self._wp_dist, self._xtrack = bearing, dist, 0.0
+        elif kind == KIND_POSVEL:
+            px, py, pz = t.position_at(now)
+            k = cfg.GUID_POS_GAIN
+            wx, wy = t.vx + k * (px - s.nav_x), t.vy + k * (py - s.nav_y)
+            speed = math.hypot(wx, wy)
+            course = course_from_velocity(wx, wy) if speed > TRACK_MIN_SPEED else self._ref_heading
+            self._track(course, clamp(speed, cfg.SPD_MIN, vmax), pz, t.vz)
+            self._target_bearing, self._wp_dist = los_to_point(s.nav_x, s.nav_y, px, py)
+        elif kind == KIND_VELOCITY:
+            t.z = clamp(t.z + t.vz * dt, 0.0, self._depth_limit())
+            vz = t.vz if 0.0 < t.z < self._depth_limit() else 0.0
+            speed = math.hypot(t.vx, t.vy)
+            if speed > TRACK_MIN_SPEED:
+                self._track(course_from_velocity(t.vx, t.vy), clamp(speed, cfg.SPD_MIN, vmax), t.z, vz)
+            else:   # no horizontal velocity: a torpedo cannot hover, so it keeps steerage on a heading
+                self._steady(t.yaw if t.yaw is not None else self._ref_heading, cfg.SPD_MIN, t.z, vz)
+        elif kind == KIND_DEPTH:
+            self._steady(t.yaw if t.yaw is not None else self._ref_heading, cruise, t.z, 0.0)
+        else:   # attitude
+            self._lateral, self._vertical, self._thrust = L_HEADING, V_PITCH, T_SPEED
+            pmax = math.radians(cfg.PITCH_MAX)
+            self._ref_heading = t.yaw
+            self._ref_pitch = clamp(t.pitch, -pmax, pmax)
+            self._ref_surge = t.thrust * vmax
+        self._position_target = self._report_target(t, now)
+
+    def _report_target(self, t: GuidedTarget, now: float) -> PositionTarget:
+        yaw = t.yaw if t.yaw is not None else 0.0
+        yaw_rate = t.yaw_rate if t.yaw_rate is not None else 0.0
+        x, y, z = t.position_at(now)
+        return PositionTarget(t.type_mask, x, y, z, t.vx, t.vy, t.vz, yaw, yaw_rate)
+
+    # ---- failsafe actions ----------------------------------------------------------------------------
+    def _apply_failsafe(self, ev: FailsafeEvent, now: float) -> None:
+        self._say(ev.severity, ev.text)
+        if ev.action == ACTION_DISARM and self.armed:
+            self._disarm("Disarmed by failsafe", MAV_SEVERITY_CRITICAL)
+        elif ev.action == ACTION_SURFACE and self.mode != SubMode.SURFACE:
+            self._enter_mode(SubMode.SURFACE, now)
+        elif ev.action == ACTION_DEPTH_HOLD:
+            self._enter_mode(SubMode.ALT_HOLD, now)
+            if math.isfinite(ev.depth):
+                self._ref_depth = min(self._ref_depth, ev.depth)
+
+    # ==== helpers ===================================================================================
+    def _depth_limit(self) -> float:
+        return max(0.0, self.cfg.FS_DEPTH_MAX - self.cfg.FS_DEPTH_MARGIN)
+
+    def _max_speed(self) -> float:
+        """Top speed the loops may ask for: 95 % of the speed at max rpm (feed-forward map)."""
+        return 0.95 * self.max_rpm / self.cfg.SPD_FF if self.cfg.SPD_FF > 0 else 2.0
+
+    def _cruise(self) -> float:
+        return self.speed_override if self.speed_override > 0.0 else self.cfg.WPNAV_SPEED * 0.01
+
+    # ==== telemetry ===================================================================================
+    def status(self) -> AutopilotStatus:
+        rudder, stern, rpm = self._cmd
+        pwm = (self._pwm(rudder, self.max_rudder), self._pwm(stern, self.max_stern), self._pwm(rpm, self.max_rpm),
+               SERVO_PWM_TRIM, SERVO_PWM_TRIM, SERVO_PWM_TRIM, SERVO_PWM_TRIM, SERVO_PWM_TRIM)
+        s = self._sensors
+        active = self.armed
+        lateral = active and self._lateral == L_HEADING
+        vertical_depth = active and self._vertical == V_DEPTH
+        vertical_pitch = active and self._vertical in (V_DEPTH, V_PITCH)
+        speed = active and self._thrust == T_SPEED
+        depth_ref = clamp(self._ref_depth, self._min_depth_ref, self._depth_limit())
+        alt_error = (s.depth_m - depth_ref) if (vertical_depth and s is not None) else 0.0
+        aspd_error = (self._ref_surge - s.dvl_u) if (speed and s is not None) else 0.0
+        fs = self.failsafe
+        guided_kind = None
+        if self.mode == SubMode.GUIDED:
+            guided_kind = self.guided.kind if self.guided is not None else "hold"
+        return AutopilotStatus(
+            mode=int(self.mode), armed=self.armed, system_status=self.system_status,
+            nav_roll=0.0,
+            nav_pitch=math.degrees(self._ref_pitch) if vertical_pitch else 0.0,
+            nav_bearing=math.degrees(wrap_2pi(self._ref_heading)) if lateral else
+            (math.degrees(wrap_2pi(s.yaw_rad)) if s is not None else 0.0),
+            target_bearing=math.degrees(wrap_2pi(self._target_bearing)),
+            wp_dist=self._wp_dist, alt_error=alt_error, aspd_error=aspd_error, xtrack_error=self._xtrack,
+            position_target=self._position_target if self.mode in (SubMode.GUIDED, SubMode.AUTO) else None,
+            servo_pwm=pwm,
+            failsafe=FailsafeFlags(gcs=fs.gcs, leak=fs.leak, depth=fs.depth, crash=fs.crash,
+                                   target_timeout=self.target_timeout),
+            target_depth=depth_ref if vertical_depth else None,
+            target_heading=math.degrees(wrap_2pi(self._ref_heading)) if lateral else None,
+            target_surge=self._ref_surge if speed else None,
+            mission_current=self.mission_current, mission_count=len(self.mission_exec.items),
+            guided_kind=guided_kind)
+
+    @staticmethod
+    def _pwm(value: float, limit: float) -> int:
+        if limit <= 0.0:
+            return SERVO_PWM_TRIM
+        span = SERVO_PWM_MAX - SERVO_PWM_TRIM
+        return int(round(clamp(SERVO_PWM_TRIM + span * value / limit, SERVO_PWM_MIN, SERVO_PWM_MAX)))

@@ -1,0 +1,105 @@
+"""The in-process SITL: a Plant (physics, sensors) behind an Autopilot, stepped in lockstep without sockets.
+
+One step is sense -> ``autopilot.update`` -> ``plant.step``: the autopilot sees the sensor readings of the
+current instant, its actuator command is held over the next ``dt``. ``time_s`` is the SITL clock (0 at
+construction); the MAVLink layer (sitl.mavlink) and the companion's in-process harness step it directly.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+
+from protocols.geo import DEFAULT_HOME
+from sitl.autopilot import Autopilot
+from sitl.params import ParameterStore
+from sitl.plant import Plant
+from sitl.sensors import SensorReadings
+from sitl.vehicle import load_vehicle
+
+log = logging.getLogger(__name__)
+
+
+def _load_scenario(scenario):
+    """A Scenario object, or one loaded by name/path with sitl.scenario.load_scenario.
+
+    ``None`` is still water, no seabed, the vehicle at rest at the origin (the Plant's defaults).
+    """
+    if scenario is None or not isinstance(scenario, (str, os.PathLike)):
+        return scenario
+    try:
+        from sitl.scenario import load_scenario
+    except ImportError:
+        if scenario == "default":
+            log.warning("sitl.scenario is not available; 'default' falls back to still water")
+            return None
+        raise
+    return load_scenario(os.fspath(scenario))
+
+
+def scenario_home(scenario) -> tuple[float, float, float]:
+    """The scenario's home origin (lat, lon, alt) if it defines one, else the default vent-field origin."""
+    for name in ("home", "origin"):
+        value = getattr(scenario, name, None)
+        if value is not None:
+            vals = tuple(float(v) for v in value)
+            return (vals[0], vals[1], vals[2] if len(vals) > 2 else 0.0)
+    return DEFAULT_HOME
+
+
+class Simulator:
+    """Physics plus autopilot plus parameters, stepped directly (see the module docstring)."""
+
+    def __init__(self, scenario="default", *, vehicle: str | None = None, seed: int = 0, dt: float = 0.02,
+                 params_file: str | None = None) -> None:
+        self.scenario = _load_scenario(scenario)
+        sc = self.scenario
+        vehicle_params = load_vehicle(vehicle if vehicle is not None else getattr(sc, "vehicle", "remus100"))
+        self.plant = Plant(vehicle_params, getattr(sc, "environment", None), dt=dt, seed=seed,
+                           eta0=getattr(sc, "eta0", None), nu0=getattr(sc, "nu0", None),
+                           sensor_config=getattr(sc, "sensor_config", None),
+                           fault_schedule=getattr(sc, "faults", ()) or ())
+        self.home = scenario_home(sc)
+        self.params = ParameterStore()
+        self.autopilot = Autopilot(self.params, vehicle=vehicle_params, home=self.home)
+        self.params_file = params_file
+        if params_file is not None:
+            if os.path.exists(params_file):
+                for warning in self.params.load(params_file):
+                    log.warning("%s", warning)
+            else:
+                log.info("parameter file %s does not exist yet; defaults in use", params_file)
+        self._sensors: SensorReadings = self.plant.sense()
+        self.autopilot.observe(self.plant.t, self._sensors)
+
+    # -- clock ----------------------------------------------------------------------------------------
+    @property
+    def dt(self) -> float:
+        return self.plant.dt
+
+    @property
+    def time_s(self) -> float:
+        return self.plant.t
+
+    @property
+    def time_boot_ms(self) -> int:
+        return int(round(self.plant.t * 1000.0))
+
+    @property
+    def sensors(self) -> SensorReadings:
+        return self._sensors
+
+    # -- stepping -------------------------------------------------------------------------------------
+    def step(self, n: int = 1) -> None:
+        plant, update = self.plant, self.autopilot.update
+        s = self._sensors
+        for _ in range(int(n)):
+            plant.step(update(plant.t, s))
+            s = plant.sense()
+        self._sensors = s
+
+    def run_for(self, seconds: float) -> None:
+        if not math.isfinite(seconds) or seconds < 0:
+            raise ValueError(f"seconds must be finite and >= 0, got {seconds!r}")
+        self.step(int(round(seconds / self.plant.dt)))
