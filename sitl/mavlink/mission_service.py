@@ -1,0 +1,298 @@
+"""The MAVLink mission micro-service (upload, download, clear, set current) for mission types 0/1/2.
+
+Follows ArduPilot's ``MissionItemProtocol``:
+- upload: MISSION_COUNT -> MISSION_REQUEST_INT(seq) ... MISSION_ITEM_INT (or legacy MISSION_ITEM) ->
+  MISSION_ACK. While receiving, the expected item is re-requested when nothing arrived for
+  ``ITEM_RETRY_S`` (1 s), and the upload is cancelled with MISSION_ACK OPERATION_CANCELLED after
+  ``UPLOAD_TIMEOUT_S`` (8 s) without an item, i.e. after at most 7 re-requests. A second peer starting an
+  upload while one is in progress is DENIED; the same peer may restart. An item with a later sequence
+  number than expected gets MISSION_ACK INVALID_SEQUENCE (ArduPilot); a repeat of an item already
+  received (a duplicated packet) is ignored and the expected item re-requested (ArduPilot would NACK it).
+- download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT -> MISSION_ITEM_INT; the legacy
+  MISSION_REQUEST is answered with a float MISSION_ITEM, as ArduPilot does.
+- MISSION_CLEAR_ALL (type 0/1/2 or 255 = all) -> MISSION_ACK.
+Type 0 (mission) items go to the autopilot, which flies them and may refuse them; fence (1) and rally
+(2) items are stored here. Protocol timers use the wall clock: they guard a conversation with a real
+client, which at ``--speed max`` must not time out after a few wall milliseconds.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, replace
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+log = logging.getLogger(__name__)
+
+# Parameters
+ITEM_RETRY_S = 1.0
+UPLOAD_TIMEOUT_S = 8.0
+MAX_ITEMS = {0: 724, 1: 84, 2: 10}  # mission, fence, rally (ArduPilot's typical storage limits)
+
+MISSION_TYPES = (mavlink2.MAV_MISSION_TYPE_MISSION, mavlink2.MAV_MISSION_TYPE_FENCE,
+                 mavlink2.MAV_MISSION_TYPE_RALLY)
+GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})  # MAV_FRAME_GLOBAL*, the *_INT variants, terrain
+LOCAL_FRAMES = frozenset({1, 4, 7, 8, 9, 12, 20, 21})  # LOCAL_NED/ENU, offsets, body frames
+MISSION_FRAME = 2
+KNOWN_FRAMES = GLOBAL_FRAMES | LOCAL_FRAMES | {MISSION_FRAME}
+LOCAL_SCALE = 1e4  # MISSION_ITEM_INT: local x/y in metres * 1e4
+GLOBAL_SCALE = 1e7
+
+
+@dataclass(frozen=True)
+class StoredItem:
+    """A mission item as MISSION_ITEM_INT carries it (x, y integers)."""
+
+    seq: int
+    frame: int
+    command: int
+    current: int
+    autocontinue: int
+    param1: float
+    param2: float
+    param3: float
+    param4: float
+    x: int
+    y: int
+    z: float
+    mission_type: int
+
+    def xy_float(self) -> tuple[float, float]:
+        scale = GLOBAL_SCALE if self.frame in GLOBAL_FRAMES else LOCAL_SCALE if self.frame in LOCAL_FRAMES else 1
+        return self.x / scale, self.y / scale
+
+    def to_item_int(self, target_system: int, target_component: int):
+        return mavlink2.MAVLink_mission_item_int_message(
+            target_system, target_component, self.seq, self.frame, self.command, self.current,
+            self.autocontinue, self.param1, self.param2, self.param3, self.param4, self.x, self.y, self.z,
+            self.mission_type)
+
+    def to_item_float(self, target_system: int, target_component: int):
+        x, y = self.xy_float()
+        return mavlink2.MAVLink_mission_item_message(
+            target_system, target_component, self.seq, self.frame, self.command, self.current,
+            self.autocontinue, self.param1, self.param2, self.param3, self.param4, x, y, self.z,
+            self.mission_type)
+
+
+def item_from_message(msg) -> tuple[StoredItem | None, int]:
+    """Decode MISSION_ITEM_INT / MISSION_ITEM into a StoredItem, validating it (ArduPilot's result codes)."""
+    frame = int(msg.frame)
+    if frame not in KNOWN_FRAMES:
+        return None, mavlink2.MAV_MISSION_UNSUPPORTED_FRAME
+    for i, p in enumerate((msg.param1, msg.param2, msg.param3, msg.param4), start=1):
+        if math.isinf(p):  # NaN is allowed: the spec uses it for "unchanged / default"
+            return None, getattr(mavlink2, f"MAV_MISSION_INVALID_PARAM{i}")
+    if not math.isfinite(msg.z):
+        return None, mavlink2.MAV_MISSION_INVALID_PARAM7
+    if msg.get_type() == "MISSION_ITEM_INT":
+        x, y = int(msg.x), int(msg.y)
+    else:
+        if not (math.isfinite(msg.x) and math.isfinite(msg.y)):
+            return None, (mavlink2.MAV_MISSION_INVALID_PARAM5_X if not math.isfinite(msg.x)
+                          else mavlink2.MAV_MISSION_INVALID_PARAM6_Y)
+        scale = GLOBAL_SCALE if frame in GLOBAL_FRAMES else LOCAL_SCALE if frame in LOCAL_FRAMES else 1
+        x, y = round(msg.x * scale), round(msg.y * scale)
+    if frame in GLOBAL_FRAMES:
+        if abs(x) > 90 * GLOBAL_SCALE:
+            return None, mavlink2.MAV_MISSION_INVALID_PARAM5_X
+        if abs(y) > 180 * GLOBAL_SCALE:
+            return None, mavlink2.MAV_MISSION_INVALID_PARAM6_Y
+    item = StoredItem(int(msg.seq), frame, int(msg.command), int(msg.current), int(msg.autocontinue),
+                      float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4), x, y,
+                      float(msg.z), int(getattr(msg, "mission_type", 0)))
+    return item, mavlink2.MAV_MISSION_ACCEPTED
+
+
+@dataclass
+class _Upload:
+    link: object
+    sysid: int
+    compid: int
+    count: int
+    items: list
+    last_rx: float
+    last_request: float
+    retries: int = 0
+
+    @property
+    def next_seq(self) -> int:
+        return len(self.items)
+
+
+class MissionService:
+    """``commit(mission_type, items) -> (ok, reason)`` hands a finished upload to the vehicle."""
+
+    def __init__(self, outbox, commit, sysid: int, compid: int = 1):
+        self.outbox = outbox
+        self.commit = commit
+        self.sysid = sysid
+        self.compid = compid
+        self.stores: dict[int, list[StoredItem]] = {t: [] for t in MISSION_TYPES}
+        self._uploads: dict[int, _Upload] = {}
+
+    # --- helpers -------------------------------------------------------------------------------------
+    def _ack(self, link, msg_or_peer, result: int, mission_type: int) -> None:
+        sysid, compid = msg_or_peer
+        self.outbox.send_to(link, mavlink2.MAVLink_mission_ack_message(sysid, compid, result, mission_type))
+        if result != mavlink2.MAV_MISSION_ACCEPTED:
+            name = mavlink2.enums["MAV_MISSION_RESULT"][result].name if result in mavlink2.enums[
+                "MAV_MISSION_RESULT"] else str(result)
+            log.warning("%s: mission type %d NACK %s", link.name, mission_type, name)
+
+    @staticmethod
+    def _peer(msg) -> tuple[int, int]:
+        return msg.get_srcSystem(), msg.get_srcComponent()
+
+    def _request(self, up: _Upload, mission_type: int, wall: float) -> None:
+        up.last_request = wall
+        self.outbox.send_to(up.link, mavlink2.MAVLink_mission_request_int_message(
+            up.sysid, up.compid, up.next_seq, mission_type))
+
+    def receiving(self, mission_type: int = 0) -> bool:
+        return mission_type in self._uploads
+
+    # --- dispatch ------------------------------------------------------------------------------------
+    def handle(self, link, msg, wall: float) -> None:
+        kind = msg.get_type()
+        mission_type = int(getattr(msg, "mission_type", 0))
+        if kind == "MISSION_CLEAR_ALL" and mission_type == mavlink2.MAV_MISSION_TYPE_ALL:
+            self._clear(link, msg, MISSION_TYPES)
+            return
+        if kind in ("MISSION_ACK", "MISSION_SET_CURRENT"):
+            return  # end of a download needs no action; set-current is the server's (it owns the vehicle)
+        if mission_type not in MISSION_TYPES:
+            self._ack(link, self._peer(msg), mavlink2.MAV_MISSION_UNSUPPORTED, mission_type)
+            return
+        handler = {
+            "MISSION_COUNT": self._count,
+            "MISSION_ITEM_INT": self._item,
+            "MISSION_ITEM": self._item,
+            "MISSION_REQUEST_LIST": self._request_list,
+            "MISSION_REQUEST_INT": self._request_item,
+            "MISSION_REQUEST": self._request_item,
+            "MISSION_CLEAR_ALL": lambda lk, m, t, w: self._clear(lk, m, (t,)),
+        }.get(kind)
+        if handler is not None:
+            handler(link, msg, mission_type, wall)
+
+    # --- upload --------------------------------------------------------------------------------------
+    def _count(self, link, msg, mission_type: int, wall: float) -> None:
+        peer = self._peer(msg)
+        up = self._uploads.get(mission_type)
+        if up is not None and (up.sysid, up.compid) != peer:
+            self._ack(link, peer, mavlink2.MAV_MISSION_DENIED, mission_type)
+            return
+        count = int(msg.count)
+        if count > MAX_ITEMS[mission_type]:
+            self._ack(link, peer, mavlink2.MAV_MISSION_NO_SPACE, mission_type)
+            self.outbox.statustext(mavlink2.MAV_SEVERITY_WARNING,
+                                   f"Only {MAX_ITEMS[mission_type]} items are supported")
+            return
+        self._uploads.pop(mission_type, None)
+        if count == 0:
+            self._finish(link, peer, mission_type, [])
+            return
+        up = _Upload(link, peer[0], peer[1], count, [], last_rx=wall, last_request=wall)
+        self._uploads[mission_type] = up
+        log.info("%s: mission type %d upload of %d items started", link.name, mission_type, count)
+        self._request(up, mission_type, wall)
+
+    def _item(self, link, msg, mission_type: int, wall: float) -> None:
+        up = self._uploads.get(mission_type)
+        peer = self._peer(msg)
+        if up is None:
+            # ArduPilot: an item outside an upload is an error for the sender
+            self._ack(link, peer, mavlink2.MAV_MISSION_ERROR, mission_type)
+            return
+        if (up.sysid, up.compid) != peer:
+            self._ack(link, peer, mavlink2.MAV_MISSION_DENIED, mission_type)
+            return
+        seq = int(msg.seq)
+        if seq < up.next_seq:
+            log.debug("%s: duplicate mission item %d ignored", link.name, seq)
+            up.last_rx = wall
+            self._request(up, mission_type, wall)
+            return
+        if seq > up.next_seq:
+            self._ack(link, peer, mavlink2.MAV_MISSION_INVALID_SEQUENCE, mission_type)
+            return
+        item, result = item_from_message(msg)
+        if item is None:
+            del self._uploads[mission_type]
+            self._ack(link, peer, result, mission_type)
+            return
+        up.items.append(replace(item, mission_type=mission_type))
+        up.last_rx = wall
+        up.retries = 0
+        if up.next_seq >= up.count:
+            del self._uploads[mission_type]
+            self._finish(link, peer, mission_type, up.items)
+        else:
+            self._request(up, mission_type, wall)
+
+    def _finish(self, link, peer, mission_type: int, items: list[StoredItem]) -> None:
+        ok, reason = self.commit(mission_type, items)
+        if not ok:
+            self.outbox.statustext(mavlink2.MAV_SEVERITY_WARNING, f"Mission rejected: {reason}"[:50])
+            self._ack(link, peer, mavlink2.MAV_MISSION_ERROR, mission_type)
+            return
+        self.stores[mission_type] = list(items)
+        log.info("%s: mission type %d stored, %d items", link.name, mission_type, len(items))
+        self._ack(link, peer, mavlink2.MAV_MISSION_ACCEPTED, mission_type)
+
+    # --- download and clear --------------------------------------------------------------------------
+    def _request_list(self, link, msg, mission_type: int, wall: float) -> None:
+        peer = self._peer(msg)
+        if mission_type in self._uploads:
+            self._ack(link, peer, mavlink2.MAV_MISSION_DENIED, mission_type)
+            return
+        self.outbox.send_to(link, mavlink2.MAVLink_mission_count_message(
+            peer[0], peer[1], len(self.stores[mission_type]), mission_type))
+
+    def _request_item(self, link, msg, mission_type: int, wall: float) -> None:
+        peer = self._peer(msg)
+        if mission_type in self._uploads:
+            self._ack(link, peer, mavlink2.MAV_MISSION_DENIED, mission_type)
+            return
+        seq = int(msg.seq)
+        store = self.stores[mission_type]
+        if not 0 <= seq < len(store):
+            self._ack(link, peer, mavlink2.MAV_MISSION_INVALID_SEQUENCE, mission_type)
+            return
+        item = store[seq]
+        reply = item.to_item_int(*peer) if msg.get_type() == "MISSION_REQUEST_INT" else item.to_item_float(*peer)
+        self.outbox.send_to(link, reply)
+
+    def _clear(self, link, msg, mission_types) -> None:
+        peer = self._peer(msg)
+        ack_type = int(getattr(msg, "mission_type", 0))
+        if any(t in self._uploads for t in mission_types):
+            self._ack(link, peer, mavlink2.MAV_MISSION_ERROR, ack_type)
+            return
+        for t in mission_types:
+            ok, reason = self.commit(t, [])
+            if not ok:
+                self.outbox.statustext(mavlink2.MAV_SEVERITY_WARNING, f"Clear refused: {reason}"[:50])
+                self._ack(link, peer, mavlink2.MAV_MISSION_ERROR, ack_type)
+                return
+            self.stores[t] = []
+        self._ack(link, peer, mavlink2.MAV_MISSION_ACCEPTED, ack_type)
+
+    # --- timers --------------------------------------------------------------------------------------
+    def service(self, wall: float) -> None:
+        for mission_type, up in list(self._uploads.items()):
+            if getattr(up.link, "closed", False):
+                del self._uploads[mission_type]
+                continue
+            if wall - up.last_rx > UPLOAD_TIMEOUT_S:
+                del self._uploads[mission_type]
+                log.warning("%s: mission upload timed out at item %d of %d after %d re-requests",
+                            up.link.name, up.next_seq, up.count, up.retries)
+                self._ack(up.link, (up.sysid, up.compid), mavlink2.MAV_MISSION_OPERATION_CANCELLED,
+                          mission_type)
+            elif wall - up.last_request > ITEM_RETRY_S:
+                up.retries += 1
+                self._request(up, mission_type, wall)

@@ -1,0 +1,425 @@
+"""The SITL MAVLink server: owns a Simulator and a clock, and serves it on any number of MAVLink 2 links.
+
+One thread, one ``selectors`` loop. Each loop iteration: read every readable socket and handle each
+decoded message at once (so a COMMAND_LONG is acknowledged within the same iteration), run the physics
+steps the clock says are due, after every step emit the telemetry due on each link and the autopilot's
+STATUSTEXTs, then service protocol timers (parameter list pacing, mission re-requests, reconnects,
+delayed packets of the link-fault model).
+
+Deterministic mode (``SimClock`` lockstep). What is guaranteed: the physics only advances by whole
+``dt`` steps; an inbound message is applied *between* two steps, with ``now`` = the SITL time of the
+step boundary; every outbound timestamp, stream schedule and link-fault decision (seeded) depends only on
+SITL time. So the vehicle trajectory and every byte the SITL sends are a pure function of (scenario,
+vehicle, seed, parameters, and the sequence of (step index, inbound bytes)). An in-process driver gets
+exact reproducibility by calling ``deliver()`` / ``step_once()`` itself (``attach_link`` gives it a
+link without sockets); over sockets, the step at which a message lands depends on when it arrives.
+Protocol timers (mission item re-request 1 s, upload timeout 8 s) run on the wall clock, because they
+guard a conversation with a real client.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import selectors
+import time
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from sitl.clock import SimClock
+from sitl.mavlink import setpoints
+from sitl.mavlink.commands import CommandHandler, Outcome, set_mode_outcome
+from sitl.mavlink.endpoint import EndpointSpec, Transport, open_transport
+from sitl.mavlink.faults import LINK_FAULT_PARAMS, LinkFaultConfig
+from sitl.mavlink.link import Link
+from sitl.mavlink.mission_service import MissionService, StoredItem
+from sitl.mavlink.params_service import ParamService
+from sitl.mavlink.signing import SigningPolicy
+from sitl.mavlink.streams import StreamScheduler
+from sitl.mavlink.telemetry import FIRMWARE_VERSION, TelemetryBuilder
+
+log = logging.getLogger(__name__)
+
+# Parameters
+REJECTION_TEXT_INTERVAL_S = 1.0  # the same rejection STATUSTEXT at most once a second (wall)
+MAX_POLL_S = 0.05
+STATUSTEXT_LEN = 50
+BANNER = "ventnav SITL {}.{}.{} (ArduSub-compatible)".format(*FIRMWARE_VERSION)
+LOAD_WINDOW_S = 1.0
+
+OWN_COMPONENTS = (0, mavlink2.MAV_COMP_ID_AUTOPILOT1)
+# messages whose target fields are a *reply address*, not a destination filter
+UNFILTERED = frozenset({"PING", "TIMESYNC", "HEARTBEAT"})
+
+
+class SitlServer:
+    def __init__(self, sim, *, sysid: int = 1, clock: SimClock | None = None,
+                 listen: list[EndpointSpec] = (), out: list[EndpointSpec] = (), signing_key: bytes | None = None,
+                 signing_key_path: str | None = None, params_file: str | None = None,
+                 link_outages: tuple[tuple[float, float], ...] = (), fault_seed: int | None = None):
+        if not 1 <= sysid <= 255:
+            raise ValueError(f"sysid must be 1..255, got {sysid}")
+        self.sim = sim
+        self.sysid = sysid
+        self.clock = clock or SimClock(dt=sim.dt if hasattr(sim, "dt") else 0.02)
+        self.endpoints = list(listen) + list(out)
+        self.selector = selectors.DefaultSelector()
+        self.transports: list[Transport] = []
+        self._attached: list[Link] = []
+        self._streams: dict[int, StreamScheduler] = {}
+        self._link_counter = 0
+        self.signing = SigningPolicy(signing_key)
+        self.signing_key_path = signing_key_path
+        self.telemetry = TelemetryBuilder(sim, self.clock, sysid, stats=self._load_and_errors)
+        self.buildable = self.telemetry.names
+        self.params = ParamService(sim.params, self, save_path=params_file)
+        self.missions = MissionService(self, self._commit_mission, sysid)
+        self.commands = CommandHandler(self)
+        self.fault_seed = int(getattr(sim, "seed", 0) if fault_seed is None else fault_seed)
+        self._cli_outages = tuple(link_outages)
+        self._define_fault_params()
+        self.fault_config = LinkFaultConfig.from_params(sim.params, self._cli_outages)
+        sim.params.on_change(self._on_param_change)
+        self._last_text: dict[str, float] = {}
+        self._mission_seq_seen = int(sim.autopilot.mission_current)
+        self.steps = 0
+        self._stopping = False
+        self._busy_s = 0.0
+        self._load_window_start = time.monotonic()
+        self._load_permille = 0
+        self.rejections = 0
+
+    # --- setup ---------------------------------------------------------------------------------------
+    def _define_fault_params(self) -> None:
+        from sitl.params import ParamDef
+
+        for name, default, lo, hi, desc in LINK_FAULT_PARAMS:
+            if name not in self.sim.params:
+                self.sim.params.define(ParamDef(name, default, lo, hi, desc))
+
+    def _on_param_change(self, name: str, value: float) -> None:
+        if name.startswith("SIM_LINK_"):
+            self.fault_config = LinkFaultConfig.from_params(self.sim.params, self._cli_outages)
+            for link in self.links:
+                link.set_faults(self.fault_config)
+            log.info("link faults now %s", self.fault_config)
+
+    def make_link(self, name: str, write, stream: bool) -> Link:
+        self._link_counter += 1
+        link = Link(name, write, self.sysid, link_id=self._link_counter, stream=stream, signing=self.signing,
+                    faults=self.fault_config, fault_seed=self.fault_seed)
+        self._streams[id(link)] = StreamScheduler()
+        return link
+
+    def attach_link(self, name: str, write, stream: bool = True) -> Link:
+        """A link without a socket (in-process drivers and tests): ``write`` receives every frame sent."""
+        link = self.make_link(name, write, stream)
+        self._attached.append(link)
+        return link
+
+    def open(self) -> None:
+        try:
+            for spec in self.endpoints:
+                self.transports.append(open_transport(spec, self.selector, self.make_link))
+        except OSError:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        for t in self.transports:
+            try:
+                t.close()
+            except OSError as exc:
+                log.debug("closing %s: %s", t.spec, exc)
+        self.transports.clear()
+        self.selector.close()
+
+    def stop(self) -> None:
+        self._stopping = True
+
+    # --- views ---------------------------------------------------------------------------------------
+    @property
+    def autopilot(self):
+        return self.sim.autopilot
+
+    @property
+    def now(self) -> float:
+        return float(self.sim.time_s)
+
+    @property
+    def links(self) -> list[Link]:
+        out = [lk for t in self.transports for lk in t.links if not lk.closed]
+        out.extend(lk for lk in self._attached if not lk.closed)
+        return out
+
+    def streams_for(self, link: Link) -> StreamScheduler:
+        return self._streams.setdefault(id(link), StreamScheduler())
+
+    def _load_and_errors(self) -> tuple[int, int]:
+        return self._load_permille, sum(lk.stats.bad_data for lk in self.links)
+
+    # --- outbox (used by the services) ---------------------------------------------------------------
+    def send_to(self, link: Link, msg) -> None:
+        if msg is not None:
+            link.send(msg, self.now)
+
+    def broadcast(self, msg) -> None:
+        if msg is None:
+            return
+        now = self.now
+        for link in self.links:
+            link.send(msg, now)
+
+    def statustext(self, severity: int, text: str) -> None:
+        raw = text.encode("ascii", errors="replace")[:STATUSTEXT_LEN]
+        self.broadcast(mavlink2.MAVLink_statustext_message(int(severity), raw))
+
+    def reject(self, link: Link, text: str) -> None:
+        """Log a rejected input and tell the ground stations (one STATUSTEXT per text per second)."""
+        self.rejections += 1
+        log.warning("%s: rejected %s", link.name, text)
+        wall = time.monotonic()
+        if wall - self._last_text.get(text, -math.inf) >= REJECTION_TEXT_INTERVAL_S:
+            self._last_text[text] = wall
+            self.statustext(mavlink2.MAV_SEVERITY_WARNING, text)
+
+    # --- inbound -------------------------------------------------------------------------------------
+    def deliver(self, link: Link, data: bytes) -> None:
+        """Bytes arrived on ``link``: parse and handle every complete message now."""
+        for msg in link.receive_bytes(data, self.now):
+            self.dispatch(link, msg)
+
+    def _addressed_to_us(self, link: Link, kind: str, msg) -> bool:
+        if kind in UNFILTERED:
+            return True
+        target = msg.target if kind == "MANUAL_CONTROL" else getattr(msg, "target_system", None)
+        if target is not None and target not in (0, self.sysid):
+            link.stats.not_for_us += 1
+            return False
+        component = getattr(msg, "target_component", None)
+        if component is not None and component not in OWN_COMPONENTS:
+            link.stats.not_for_us += 1
+            return False
+        return True
+
+    def dispatch(self, link: Link, msg) -> None:
+        kind = msg.get_type()
+        if not self._addressed_to_us(link, kind, msg):
+            return
+        handler = self._handlers.get(kind)
+        if handler is None:
+            return
+        try:
+            handler(self, link, msg)
+        except Exception as exc:  # a hostile message must never stop the vehicle
+            self.reject(link, f"{kind}: {type(exc).__name__}")
+            log.error("%s: error handling %s: %s", link.name, kind, exc, exc_info=log.isEnabledFor(logging.DEBUG))
+
+    def _on_heartbeat(self, link: Link, msg) -> None:
+        src = msg.get_srcSystem()
+        if src != self.sysid:
+            link.peer_sysid, link.peer_compid = src, msg.get_srcComponent()
+            self.autopilot.gcs_heartbeat(self.now, src)
+
+    def _on_command(self, link: Link, msg) -> None:
+        self.commands.execute(link, msg)
+
+    def _on_set_mode(self, link: Link, msg) -> None:
+        outcome = self.set_mode(int(msg.base_mode), float(msg.custom_mode))
+        if outcome.result != mavlink2.MAV_RESULT_ACCEPTED:
+            self.reject(link, f"SET_MODE: {outcome.text}")
+        # ArduPilot acknowledges SET_MODE with a COMMAND_ACK whose command is the message id (11)
+        self.send_to(link, mavlink2.MAVLink_command_ack_message(
+            mavlink2.MAVLINK_MSG_ID_SET_MODE, outcome.result, 0, outcome.reason_code,
+            msg.get_srcSystem(), msg.get_srcComponent()))
+
+    def _on_param(self, link: Link, msg) -> None:
+        if msg.get_type() == "PARAM_REQUEST_LIST":
+            self.send_to(link, mavlink2.MAVLink_statustext_message(mavlink2.MAV_SEVERITY_INFO, BANNER.encode()))
+        self.params.handle(link, msg)
+
+    def _on_mission(self, link: Link, msg) -> None:
+        self.missions.handle(link, msg, time.monotonic())
+
+    def _on_mission_set_current(self, link: Link, msg) -> None:
+        outcome = self.set_mission_current(int(msg.seq))
+        if outcome.result != mavlink2.MAV_RESULT_ACCEPTED:
+            self.reject(link, f"MISSION_SET_CURRENT: {outcome.text}")
+
+    def _on_setpoint(self, link: Link, msg) -> None:
+        kind = msg.get_type()
+        ok, reason = setpoints.ROUTES[kind](self.autopilot, self.now, msg)
+        if not ok:
+            self.reject(link, f"{kind}: {reason}")
+
+    def _on_request_data_stream(self, link: Link, msg) -> None:
+        if not self.streams_for(link).set_stream_rate(int(msg.req_stream_id), float(msg.req_message_rate),
+                                                      bool(msg.start_stop)):
+            self.reject(link, f"REQUEST_DATA_STREAM: unknown stream {msg.req_stream_id}")
+
+    def _on_timesync(self, link: Link, msg) -> None:
+        if msg.tc1 == 0:  # a request: answer with our (SITL) time in ns, mirroring ts1
+            self.send_to(link, mavlink2.MAVLink_timesync_message(int(round(self.now * 1e9)), int(msg.ts1)))
+
+    def _on_ping(self, link: Link, msg) -> None:
+        if msg.target_system == 0 and msg.target_component == 0:
+            self.send_to(link, mavlink2.MAVLink_ping_message(int(msg.time_usec), int(msg.seq),
+                                                             msg.get_srcSystem(), msg.get_srcComponent()))
+
+    def _on_setup_signing(self, link: Link, msg) -> None:
+        key = bytes(msg.secret_key)
+        if not any(key) and msg.initial_timestamp == 0:
+            self.signing.key = None
+            log.warning("%s: SETUP_SIGNING disabled signing", link.name)
+        else:
+            self.signing.key = key
+            log.warning("%s: SETUP_SIGNING installed a new key", link.name)
+            if self.signing_key_path:
+                try:
+                    with open(self.signing_key_path, "wb") as fh:
+                        fh.write(key)
+                except OSError as exc:
+                    log.error("could not store the signing key in %s: %s", self.signing_key_path, exc)
+        for lk in self.links:
+            lk.apply_signing()
+            if self.signing.enabled:
+                lk.mav.signing.timestamp = max(lk.mav.signing.timestamp, int(msg.initial_timestamp))
+
+    _handlers = {
+        "HEARTBEAT": _on_heartbeat,
+        "COMMAND_LONG": _on_command,
+        "COMMAND_INT": _on_command,
+        "SET_MODE": _on_set_mode,
+        "PARAM_REQUEST_LIST": _on_param,
+        "PARAM_REQUEST_READ": _on_param,
+        "PARAM_SET": _on_param,
+        "MISSION_COUNT": _on_mission,
+        "MISSION_ITEM": _on_mission,
+        "MISSION_ITEM_INT": _on_mission,
+        "MISSION_REQUEST_LIST": _on_mission,
+        "MISSION_REQUEST": _on_mission,
+        "MISSION_REQUEST_INT": _on_mission,
+        "MISSION_CLEAR_ALL": _on_mission,
+        "MISSION_ACK": _on_mission,
+        "MISSION_SET_CURRENT": _on_mission_set_current,
+        "SET_POSITION_TARGET_LOCAL_NED": _on_setpoint,
+        "SET_POSITION_TARGET_GLOBAL_INT": _on_setpoint,
+        "SET_ATTITUDE_TARGET": _on_setpoint,
+        "MANUAL_CONTROL": _on_setpoint,
+        "REQUEST_DATA_STREAM": _on_request_data_stream,
+        "TIMESYNC": _on_timesync,
+        "PING": _on_ping,
+        "SETUP_SIGNING": _on_setup_signing,
+    }
+
+    # --- vehicle operations shared by messages and commands ------------------------------------------
+    def set_mode(self, base_mode: int, custom_mode: float) -> Outcome:
+        return set_mode_outcome(self.autopilot, self.now, base_mode, custom_mode)
+
+    def set_mission_current(self, seq: int) -> Outcome:
+        res = self.autopilot.set_mission_current(seq)
+        if not res.accepted:
+            return Outcome(mavlink2.MAV_RESULT_DENIED, 3, res.reason or f"no mission item {seq}")
+        self._mission_seq_seen = int(self.autopilot.mission_current)
+        self.telemetry.begin_step()
+        self.broadcast(self.telemetry.build("MISSION_CURRENT"))
+        return Outcome(mavlink2.MAV_RESULT_ACCEPTED)
+
+    def _commit_mission(self, mission_type: int, items: list[StoredItem]) -> tuple[bool, str]:
+        if mission_type != mavlink2.MAV_MISSION_TYPE_MISSION:
+            return True, ""
+        from sitl.autopilot import MissionItem
+
+        converted = []
+        for it in items:
+            x, y = it.xy_float()
+            converted.append(MissionItem(seq=it.seq, frame=it.frame, command=it.command, param1=it.param1,
+                                         param2=it.param2, param3=it.param3, param4=it.param4, x=x, y=y,
+                                         z=it.z, autocontinue=it.autocontinue))
+        res = self.autopilot.set_mission(converted)
+        self._mission_seq_seen = int(self.autopilot.mission_current)
+        return bool(res.accepted), res.reason
+
+    # --- outbound per step ---------------------------------------------------------------------------
+    def step_once(self) -> None:
+        """One physics step, then everything due at its end (statustext, mission progress, streams)."""
+        self.sim.step(1)
+        self.steps += 1
+        self.emit()
+
+    def emit(self) -> None:
+        now = self.now
+        self.telemetry.begin_step()
+        for severity, text in self.autopilot.drain_statustext():
+            self.statustext(severity, text)
+        seq = int(self.autopilot.mission_current)
+        if seq != self._mission_seq_seen:
+            if seq > self._mission_seq_seen:
+                self.broadcast(mavlink2.MAVLink_mission_item_reached_message(self._mission_seq_seen))
+            self._mission_seq_seen = seq
+            self.broadcast(self.telemetry.build("MISSION_CURRENT"))
+        for link in self.links:
+            for name in self.streams_for(link).due(now):
+                msg = self.telemetry.build(name)
+                if msg is not None:
+                    link.send(msg, now)
+
+    # --- loop ----------------------------------------------------------------------------------------
+    def poll(self, timeout: float) -> None:
+        try:
+            events = self.selector.select(timeout)
+        except (OSError, ValueError):
+            events = []
+            if timeout > 0:
+                time.sleep(timeout)
+        now = self.now
+        for key, mask in events:
+            transport: Transport = key.data.owner if hasattr(key.data, "owner") else key.data
+            if mask & selectors.EVENT_WRITE:
+                transport.on_writable(key)
+            if mask & selectors.EVENT_READ:
+                transport.on_readable(key, now, self._deliver_from_transport)
+
+    def _deliver_from_transport(self, link: Link, data: bytes) -> None:
+        self.deliver(link, data)
+
+    def service(self) -> None:
+        wall = time.monotonic()
+        self.params.service()
+        self.missions.service(wall)
+        for t in self.transports:
+            t.service(wall)
+        if self.fault_config.active:
+            now = self.now
+            for link in self.links:
+                link.poll_delayed_tx(now)
+                for msg in link.poll_delayed_rx(now):
+                    self.dispatch(link, msg)
+
+    def run(self, duration_s: float | None = None) -> None:
+        """Serve until ``stop()`` (or for ``duration_s`` SITL seconds)."""
+        end = None if duration_s is None else self.now + duration_s
+        self.clock.start(self.steps)
+        while not self._stopping:
+            if end is not None and self.now >= end - 1e-9:
+                break
+            wait = min(self.clock.wait_s(self.steps), MAX_POLL_S)
+            if self.params.busy or self.fault_config.active:
+                wait = min(wait, 0.002)
+            self.poll(wait)
+            busy_start = time.monotonic()
+            for _ in range(self.clock.steps_due(self.steps)):
+                self.step_once()
+                if end is not None and self.now >= end - 1e-9:
+                    break
+            self.service()
+            self._account_load(busy_start)
+
+    def _account_load(self, busy_start: float) -> None:
+        wall = time.monotonic()
+        self._busy_s += wall - busy_start
+        elapsed = wall - self._load_window_start
+        if elapsed >= LOAD_WINDOW_S:
+            self._load_permille = int(1000 * min(1.0, self._busy_s / elapsed))
+            self._busy_s = 0.0
+            self._load_window_start = wall

@@ -1,0 +1,100 @@
+"""MAVLink 2 message signing for the SITL: key loading and the unsigned-message policy.
+
+Key file (``--signing-key-file``), read as bytes, in this order:
+1. exactly 32 bytes                 -> the raw secret key;
+2. 64 hexadecimal digits (+ newline) -> the key in hex;
+3. anything else (text, stripped)    -> a passphrase; key = sha256(passphrase) as MAVProxy's
+   ``signing setup PASSPHRASE`` does.
+
+While signing is on, a message is accepted when it carries a valid signature for the current key (and a
+timestamp newer than the last one seen on that stream, as pymavlink checks), or when its id is in
+``UNSIGNED_ACCEPTED``: the messages that neither command the vehicle nor change its configuration.
+Everything else arriving unsigned or wrongly signed (COMMAND_LONG/INT, SET_MODE, SET_POSITION_TARGET_*,
+SET_ATTITUDE_TARGET, PARAM_SET, all MISSION_*, MANUAL_CONTROL, SETUP_SIGNING, REQUEST_DATA_STREAM...) is
+dropped and logged.
+
+The outgoing signature timestamp is wall-clock based (10 us units since 2015-01-01, as the MAVLink spec
+requires) and not SITL time, so that ground stations that check timestamp freshness accept it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import re
+import time
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from protocols.errors import InputError
+
+log = logging.getLogger(__name__)
+
+KEY_LEN = 32
+SIGNING_EPOCH_UNIX_S = 1_420_070_400  # 2015-01-01T00:00:00Z
+
+# Accepted without a signature while signing is on: liveness and read-only telemetry requests.
+UNSIGNED_ACCEPTED = frozenset({
+    mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
+    mavlink2.MAVLINK_MSG_ID_RADIO_STATUS,
+    mavlink2.MAVLINK_MSG_ID_TIMESYNC,
+    mavlink2.MAVLINK_MSG_ID_PING,
+    mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME,
+    mavlink2.MAVLINK_MSG_ID_PARAM_REQUEST_LIST,
+    mavlink2.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
+})
+
+
+def key_from_bytes(data: bytes, source: str = "signing key") -> bytes:
+    """The 32-byte secret from a key file's content (raw, hex or passphrase; see module doc)."""
+    if len(data) == KEY_LEN:
+        return bytes(data)
+    text = data.decode("utf-8", errors="strict") if data else ""
+    stripped = text.strip()
+    if re.fullmatch(r"[0-9a-fA-F]{64}", stripped):
+        return bytes.fromhex(stripped)
+    if not stripped:
+        raise InputError(source, None, None, "signing key file is empty")
+    return hashlib.sha256(stripped.encode("utf-8")).digest()
+
+
+def signing_timestamp_now() -> int:
+    """MAVLink 2 signing timestamp: 10 us units since 2015-01-01 (wall clock)."""
+    return int((time.time() - SIGNING_EPOCH_UNIX_S) * 100_000)
+
+
+@dataclass
+class SigningPolicy:
+    """The vehicle's signing state, shared by all links. ``key`` None = signing off."""
+
+    key: bytes | None = None
+    rejected: int = 0
+    rejected_by_msg: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def enabled(self) -> bool:
+        return self.key is not None
+
+    def configure(self, mav: mavlink2.MAVLink, link_id: int, link_name: str) -> None:
+        """Put this policy's key and callback on one pymavlink ``MAVLink`` object."""
+        if self.key is None:
+            mav.signing.secret_key = None
+            mav.signing.sign_outgoing = False
+            mav.signing.allow_unsigned_callback = None
+            return
+        mav.signing.secret_key = self.key
+        mav.signing.link_id = link_id & 0xFF
+        mav.signing.sign_outgoing = True
+        mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp_now())
+
+        def allow_unsigned(_mav, msg_id: int) -> bool:
+            if msg_id in UNSIGNED_ACCEPTED:
+                return True
+            name = mavlink2.mavlink_map[msg_id].msgname if msg_id in mavlink2.mavlink_map else str(msg_id)
+            self.rejected += 1
+            self.rejected_by_msg[name] = self.rejected_by_msg.get(name, 0) + 1
+            log.warning("%s: rejected unsigned or badly signed %s", link_name, name)
+            return False
+
+        mav.signing.allow_unsigned_callback = allow_unsigned

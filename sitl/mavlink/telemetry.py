@@ -1,0 +1,242 @@
+"""Telemetry messages built from the Simulator, in ArduSub's units and conventions.
+
+All times are SITL time. Positions are the vehicle's navigation estimate (``sensors.nav_*``), velocities
+the DVL body velocity rotated to NED (Fossen eq. 2.18), attitude the AHRS reading. GLOBAL_POSITION_INT
+is relative to the home origin (``protocols.geo``): ``alt`` = home altitude - depth (ArduSub reports
+depth as negative altitude), ``relative_alt`` = -depth. One build per message per physics step is shared
+by every link (``TelemetryBuilder.begin_step`` clears the cache).
+"""
+
+from __future__ import annotations
+
+import math
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from protocols.ardusub import (
+    MAV_AUTOPILOT_ARDUPILOTMEGA,
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    MAV_MODE_FLAG_GUIDED_ENABLED,
+    MAV_MODE_FLAG_MANUAL_INPUT_ENABLED,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    MAV_MODE_FLAG_STABILIZE_ENABLED,
+    MAV_TYPE_SUBMARINE,
+    SubMode,
+)
+from protocols.geo import ned_to_geodetic
+
+# ArduSub MAVLINK_SENSOR_PRESENT_DEFAULT: gyro, accel, pressure, rate/attitude/yaw/z/xy control, motors, AHRS
+SENSORS_PRESENT = (
+    mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mavlink2.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mavlink2.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | mavlink2.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mavlink2.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink2.MAV_SYS_STATUS_AHRS
+)
+# AUTOPILOT_VERSION capabilities as ArduSub reports them (GCS_MAVLINK_Sub::capabilities + common ones)
+CAPABILITIES = (
+    mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION | mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+)
+FIRMWARE_VERSION = (0, 1, 0)  # ventnav's version, FIRMWARE_VERSION_TYPE_DEV
+GUIDED_FLAG_MODES = frozenset({SubMode.AUTO, SubMode.GUIDED, SubMode.CIRCLE, SubMode.POSHOLD})
+MAVLINK_VERSION = 3
+
+
+def ardusub_base_mode(mode: int, armed: bool) -> int:
+    """base_mode exactly as GCS_MAVLINK_Sub::base_mode() computes it."""
+    base = MAV_MODE_FLAG_STABILIZE_ENABLED | MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    if mode in GUIDED_FLAG_MODES:
+        base |= MAV_MODE_FLAG_GUIDED_ENABLED
+    if armed:
+        base |= MAV_MODE_FLAG_SAFETY_ARMED
+    return base
+
+
+def body_to_ned(u: float, v: float, w: float, phi: float, theta: float, psi: float) -> tuple[float, float, float]:
+    """Rotate a body-frame velocity to NED with R(Theta), Fossen eq. (2.18)."""
+    cphi, sphi = math.cos(phi), math.sin(phi)
+    cth, sth = math.cos(theta), math.sin(theta)
+    cpsi, spsi = math.cos(psi), math.sin(psi)
+    n = cpsi * cth * u + (-spsi * cphi + cpsi * sth * sphi) * v + (spsi * sphi + cpsi * cphi * sth) * w
+    e = spsi * cth * u + (cpsi * cphi + sphi * sth * spsi) * v + (-cpsi * sphi + sth * spsi * cphi) * w
+    d = -sth * u + cth * sphi * v + cth * cphi * w
+    return n, e, d
+
+
+def wrap_pi(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _clamp_int(value: float, lo: int, hi: int) -> int:
+    if not math.isfinite(value):
+        return 0
+    return int(max(lo, min(hi, round(value))))
+
+
+class TelemetryBuilder:
+    """Builds each telemetry message at most once per physics step."""
+
+    def __init__(self, sim, clock, sysid: int, stats=None):
+        self.sim = sim
+        self.clock = clock
+        self.sysid = sysid
+        self.stats = stats  # callable -> (load permille, comm errors)
+        self._cache: dict[str, object] = {}
+        self._status = None
+        self._builders = {
+            "HEARTBEAT": self.heartbeat, "SYS_STATUS": self.sys_status, "ATTITUDE": self.attitude,
+            "LOCAL_POSITION_NED": self.local_position_ned, "GLOBAL_POSITION_INT": self.global_position_int,
+            "VFR_HUD": self.vfr_hud, "SCALED_PRESSURE2": self.scaled_pressure2,
+            "SERVO_OUTPUT_RAW": self.servo_output_raw, "SYSTEM_TIME": self.system_time,
+            "MISSION_CURRENT": self.mission_current, "NAV_CONTROLLER_OUTPUT": self.nav_controller_output,
+            "POSITION_TARGET_LOCAL_NED": self.position_target_local_ned,
+            "AUTOPILOT_VERSION": self.autopilot_version, "HOME_POSITION": self.home_position,
+        }
+
+    @property
+    def names(self) -> frozenset[str]:
+        return frozenset(self._builders)
+
+    def begin_step(self) -> None:
+        self._cache.clear()
+        self._status = None
+
+    def status(self):
+        if self._status is None:
+            self._status = self.sim.autopilot.status()
+        return self._status
+
+    def build(self, name: str):
+        """The message ``name`` for the current step, or None when it has nothing to say now."""
+        if name in self._cache:
+            return self._cache[name]
+        builder = self._builders.get(name)
+        msg = builder() if builder is not None else None
+        self._cache[name] = msg
+        return msg
+
+    # --- state helpers -------------------------------------------------------------------------------
+    def _ned_velocity(self) -> tuple[float, float, float]:
+        s = self.sim.sensors
+        return body_to_ned(s.dvl_u, s.dvl_v, s.dvl_w, s.roll_rad, s.pitch_rad, s.yaw_rad)
+
+    def _geodetic(self) -> tuple[float, float, float]:
+        s = self.sim.sensors
+        lat0, lon0, alt0 = self.sim.home
+        return ned_to_geodetic(lat0, lon0, alt0, s.nav_x, s.nav_y, s.nav_z)
+
+    # --- messages ------------------------------------------------------------------------------------
+    def heartbeat(self):
+        ap = self.sim.autopilot
+        mode = int(ap.mode)
+        return mavlink2.MAVLink_heartbeat_message(
+            MAV_TYPE_SUBMARINE, MAV_AUTOPILOT_ARDUPILOTMEGA, ardusub_base_mode(mode, ap.armed), mode,
+            int(ap.system_status), MAVLINK_VERSION)
+
+    def sys_status(self):
+        load, errors = self.stats() if self.stats else (0, 0)
+        return mavlink2.MAVLink_sys_status_message(
+            SENSORS_PRESENT, SENSORS_PRESENT, SENSORS_PRESENT, _clamp_int(load, 0, 1000),
+            65535, -1, -1,  # no battery model: voltage/current/remaining "not sent" per the spec
+            0, _clamp_int(errors, 0, 65535), 0, 0, 0, 0)
+
+    def attitude(self):
+        s = self.sim.sensors
+        return mavlink2.MAVLink_attitude_message(
+            self.sim.time_boot_ms, s.roll_rad, s.pitch_rad, wrap_pi(s.yaw_rad), s.p, s.q, s.r)
+
+    def local_position_ned(self):
+        s = self.sim.sensors
+        vn, ve, vd = self._ned_velocity()
+        return mavlink2.MAVLink_local_position_ned_message(self.sim.time_boot_ms, s.nav_x, s.nav_y, s.nav_z,
+                                                           vn, ve, vd)
+
+    def global_position_int(self):
+        s = self.sim.sensors
+        lat, lon, alt = self._geodetic()
+        vn, ve, vd = self._ned_velocity()
+        hdg = _clamp_int(math.degrees(s.yaw_rad) % 360.0 * 100.0, 0, 35999)
+        return mavlink2.MAVLink_global_position_int_message(
+            self.sim.time_boot_ms, _clamp_int(lat * 1e7, -900000000, 900000000),
+            _clamp_int(lon * 1e7, -1800000000, 1800000000), _clamp_int(alt * 1000.0, -2**31, 2**31 - 1),
+            _clamp_int(-s.nav_z * 1000.0, -2**31, 2**31 - 1), _clamp_int(vn * 100, -32768, 32767),
+            _clamp_int(ve * 100, -32768, 32767), _clamp_int(vd * 100, -32768, 32767), hdg)
+
+    def vfr_hud(self):
+        s = self.sim.sensors
+        plant = self.sim.plant
+        vn, ve, vd = self._ned_velocity()
+        nu_r = getattr(plant, "nu_r", None)
+        airspeed = math.sqrt(float(nu_r[0]) ** 2 + float(nu_r[1]) ** 2 + float(nu_r[2]) ** 2) if nu_r is not None \
+            else math.hypot(vn, ve)
+        rpm = float(plant.actuators[2])
+        max_rpm = float(getattr(getattr(plant, "vehicle", None), "max_rpm", 1525.0) or 1525.0)
+        heading = _clamp_int(math.degrees(s.yaw_rad) % 360.0, 0, 359)
+        alt = self.sim.home[2] - s.depth_m
+        return mavlink2.MAVLink_vfr_hud_message(airspeed, math.hypot(vn, ve), heading,
+                                                _clamp_int(100.0 * abs(rpm) / max_rpm, 0, 100), alt, -vd)
+
+    def scaled_pressure2(self):
+        s = self.sim.sensors
+        return mavlink2.MAVLink_scaled_pressure2_message(
+            self.sim.time_boot_ms, s.pressure_pa / 100.0, 0.0, _clamp_int(s.water_temp_c * 100.0, -32768, 32767), 0)
+
+    def servo_output_raw(self):
+        pwm = list(self.status().servo_pwm)[:8]
+        pwm += [0] * (8 - len(pwm))
+        time_usec = int(round(self.sim.time_s * 1e6)) & 0xFFFFFFFF
+        return mavlink2.MAVLink_servo_output_raw_message(time_usec, 0, *[_clamp_int(p, 0, 65535) for p in pwm])
+
+    def system_time(self):
+        unix_usec = int(round(self.clock.unix_time_s(self.sim.time_s) * 1e6))
+        return mavlink2.MAVLink_system_time_message(unix_usec, self.sim.time_boot_ms)
+
+    def mission_current(self):
+        st = self.status()
+        total = int(getattr(st, "mission_count", len(self.sim.autopilot.mission)))
+        if total == 0:
+            state = mavlink2.MISSION_STATE_NO_MISSION
+        elif int(self.sim.autopilot.mode) == SubMode.AUTO:
+            state = mavlink2.MISSION_STATE_ACTIVE
+        else:
+            state = mavlink2.MISSION_STATE_NOT_STARTED
+        return mavlink2.MAVLink_mission_current_message(_clamp_int(st.mission_current, 0, 65535),
+                                                        _clamp_int(total, 0, 65535), state, 0)
+
+    def nav_controller_output(self):
+        st = self.status()
+        return mavlink2.MAVLink_nav_controller_output_message(
+            st.nav_roll, st.nav_pitch, _clamp_int(st.nav_bearing, -32768, 32767),
+            _clamp_int(st.target_bearing, -32768, 32767), _clamp_int(st.wp_dist, 0, 65535), st.alt_error,
+            st.aspd_error, st.xtrack_error)
+
+    def position_target_local_ned(self):
+        target = self.status().position_target
+        if target is None:
+            return None  # ArduSub only reports a target while it has one
+
+        def f(v):
+            return 0.0 if v is None else float(v)
+        return mavlink2.MAVLink_position_target_local_ned_message(
+            self.sim.time_boot_ms, int(getattr(target, "frame", mavlink2.MAV_FRAME_LOCAL_NED)),
+            int(target.type_mask), f(target.x), f(target.y), f(target.z), f(target.vx), f(target.vy),
+            f(target.vz), 0.0, 0.0, 0.0, f(target.yaw), f(target.yaw_rate))
+
+    def autopilot_version(self):
+        major, minor, patch = FIRMWARE_VERSION
+        sw = (major << 24) | (minor << 16) | (patch << 8) | mavlink2.FIRMWARE_VERSION_TYPE_DEV
+        return mavlink2.MAVLink_autopilot_version_message(
+            CAPABILITIES, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x56454E54_0000 + self.sysid)
+
+    def home_position(self):
+        lat, lon, alt = self.sim.home
+        return mavlink2.MAVLink_home_position_message(
+            _clamp_int(lat * 1e7, -900000000, 900000000), _clamp_int(lon * 1e7, -1800000000, 1800000000),
+            _clamp_int(alt * 1000.0, -2**31, 2**31 - 1), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+            int(round(self.sim.time_s * 1e6)))
