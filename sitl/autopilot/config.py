@@ -21,25 +21,25 @@ FS_DEPTH_DISABLED, FS_DEPTH_WARN_ONLY, FS_DEPTH_HOLD, FS_DEPTH_SURFACE = 0, 1, 2
 P = ParamDef
 AUTOPILOT_PARAMS: tuple[ParamDef, ...] = (
     # --- heading loop: rudder = KP*e_psi + KI*int(e_psi) - KD*r, scaled by (SPD_GAIN_REF/U)^2 --------------
-    P("HDG_KP", 1.2, 0.0, 20.0, "Heading loop P gain (rad rudder per rad heading error)"),
-    P("HDG_KI", 0.02, 0.0, 5.0, "Heading loop I gain (rad rudder per rad*s)"),
-    P("HDG_KD", 2.0, 0.0, 50.0, "Heading loop yaw-rate damping (rad rudder per rad/s)"),
+    P("HDG_KP", 3.0, 0.0, 20.0, "Heading loop P gain (rad rudder per rad heading error)"),
+    P("HDG_KI", 0.3, 0.0, 5.0, "Heading loop I gain (rad rudder per rad*s)"),
+    P("HDG_KD", 1.0, 0.0, 50.0, "Heading loop yaw-rate damping (rad rudder per rad/s)"),
     P("HDG_IMAX", 0.1, 0.0, 0.6, "Heading integrator limit (rad rudder)"),
     P("HDG_ERR_MAX", 60.0, 5.0, 180.0, "Heading error used by the loop is clipped to this (deg)"),
     # --- pitch loop (inner of the depth cascade): stern = KP*e_theta + KI*int - KD*q ---------------------
-    P("PITCH_KP", 2.0, 0.0, 20.0, "Pitch loop P gain (rad stern plane per rad pitch error)"),
+    P("PITCH_KP", 4.0, 0.0, 20.0, "Pitch loop P gain (rad stern plane per rad pitch error)"),
     P("PITCH_KI", 0.2, 0.0, 5.0, "Pitch loop I gain (rad stern per rad*s)"),
     P("PITCH_KD", 1.5, 0.0, 20.0, "Pitch-rate damping (rad stern per rad/s)"),
     P("PITCH_IMAX", 0.15, 0.0, 0.6, "Pitch integrator limit (rad stern)"),
     P("PITCH_MAX", 20.0, 2.0, 45.0, "Largest pitch the depth loop commands (deg)"),
-    # --- depth loop (outer): theta_d = KP*(z - z_d) + KI*int - vz_ff/U ----------------------------------
-    P("DEPTH_KP", 0.15, 0.0, 5.0, "Depth loop P gain (rad pitch per m depth error)"),
+    # --- depth loop (outer): theta_d = -asin((vz_ref - KP*(z - z_d)) / U) + KI*int -----------------------
+    P("DEPTH_KP", 0.3, 0.0, 5.0, "Depth loop gain (m/s depth rate per m error; 1/KP = time constant)"),
     P("DEPTH_KI", 0.01, 0.0, 1.0, "Depth loop I gain (rad pitch per m*s)"),
     P("DEPTH_IMAX", 0.1, 0.0, 0.5, "Depth integrator limit (rad pitch)"),
     # --- surge loop: rpm = SPD_FF*u_d + KP*e_u + KI*int(e_u) --------------------------------------------
     P("SPD_FF", 610.0, 0.0, 3000.0, "Thrust=drag feed-forward (rpm per m/s surge; 1525 rpm ~ 2.5 m/s)"),
-    P("SPD_KP", 200.0, 0.0, 5000.0, "Surge loop P gain (rpm per m/s)"),
-    P("SPD_KI", 60.0, 0.0, 5000.0, "Surge loop I gain (rpm per m)"),
+    P("SPD_KP", 300.0, 0.0, 5000.0, "Surge loop P gain (rpm per m/s)"),
+    P("SPD_KI", 20.0, 0.0, 5000.0, "Surge loop I gain (rpm per m)"),
     P("SPD_IMAX", 300.0, 0.0, 1525.0, "Surge integrator limit (rpm)"),
     P("SPD_GAIN_REF", 1.5, 0.3, 3.0, "Speed at which fin gains are nominal; scaled by (ref/U)^2 (m/s)"),
     P("SPD_MIN", 0.4, 0.0, 2.0, "Least surge the guidance commands, for fin authority (m/s)"),

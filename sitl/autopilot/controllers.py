@@ -14,6 +14,9 @@ import math
 
 TWO_PI = 2.0 * math.pi
 GAIN_SCHEDULE_MIN, GAIN_SCHEDULE_MAX = 0.25, 4.0
+SURGE_INTEGRATION_BAND = 0.1      # m/s: the feed-forward does the step, the integrator only trims
+DEPTH_INTEGRATION_BAND = 0.5     # m
+HEADING_INTEGRATION_BAND = 0.1   # rad (~6 deg): the integrator trims biases, it does not fly the turn
 
 
 def wrap_pi(a: float) -> float:
@@ -61,7 +64,7 @@ class FinPid:
 
 class HeadingController(FinPid):
     """Heading autopilot on the rudder (Fossen 2021, Sec. 15.3): PID on e = ssa(psi_d - psi), clipped to
-    +-HDG_ERR_MAX, with yaw-rate damping; it integrates only within ~20 deg of the target."""
+    +-HDG_ERR_MAX, with yaw-rate damping; it integrates only within HEADING_INTEGRATION_BAND of the target."""
 
     __slots__ = ()
 
@@ -69,7 +72,7 @@ class HeadingController(FinPid):
         err_max = math.radians(cfg.HDG_ERR_MAX)
         e = clamp(wrap_pi(psi_d - psi), -err_max, err_max)
         return self.step(e, r, fin_gain_schedule(speed, cfg.SPD_GAIN_REF), cfg.HDG_KP, cfg.HDG_KI, cfg.HDG_KD,
-                         cfg.HDG_IMAX, fin_max, dt, abs(e) < 0.35)
+                         cfg.HDG_IMAX, fin_max, dt, abs(e) < HEADING_INTEGRATION_BAND)
 
 
 class PitchController(FinPid):
@@ -84,10 +87,13 @@ class PitchController(FinPid):
 
 
 class DepthController:
-    """Outer depth loop of the cascade depth -> pitch: theta_d = KP*(z - z_d) + I - asin(vz_ref / U).
+    """Outer loop of the cascade depth -> pitch: a depth-rate demand realised by pitching.
 
-    Nose-up (theta > 0) at forward speed U climbs at about U*sin(theta), so the depth-rate feed-forward of a
-    ramping reference is -asin(vz_ref / U). The pitch demand is limited to +-PITCH_MAX.
+    A torpedo at forward speed U changes depth at z_dot ~= -U sin(theta) (nose up climbs), so the loop asks
+    for z_dot_d = vz_ref - KP * (z - z_d) and turns it into theta_d = -asin(z_dot_d / U), limited to
+    +-PITCH_MAX. Dividing by U makes the closed depth loop first order with time constant 1/KP at any speed;
+    vz_ref is the feed-forward of a ramping reference. The integrator (within DEPTH_INTEGRATION_BAND) finds
+    the trim pitch that a buoyancy offset or a vertical water flow (a vent plume) needs.
     """
 
     __slots__ = ("integral",)
@@ -101,11 +107,12 @@ class DepthController:
     def update(self, cfg, z_d: float, z: float, vz_ref: float, speed: float, dt: float) -> float:
         e = z - z_d
         pitch_max = math.radians(cfg.PITCH_MAX)
+        sin_max = math.sin(pitch_max)
         u = speed if speed > 0.3 else 0.3
-        ff = -math.asin(clamp(vz_ref / u, -0.7, 0.7))
-        raw = cfg.DEPTH_KP * e + self.integral + ff
+        z_dot_d = vz_ref - cfg.DEPTH_KP * e
+        raw = -math.asin(clamp(z_dot_d / u, -sin_max, sin_max)) + self.integral
         saturated = (raw >= pitch_max and e > 0.0) or (raw <= -pitch_max and e < 0.0)
-        if not saturated and abs(e) < 3.0:           # integrate near the target only
+        if not saturated and abs(e) < DEPTH_INTEGRATION_BAND:
             self.integral = clamp(self.integral + cfg.DEPTH_KI * e * dt, -cfg.DEPTH_IMAX, cfg.DEPTH_IMAX)
         return clamp(raw, -pitch_max, pitch_max)
 
@@ -130,6 +137,6 @@ class SurgeController:
         ff = cfg.SPD_FF * u_d
         raw = ff + cfg.SPD_KP * e + self.integral
         saturated = (raw >= max_rpm and e > 0.0) or (raw <= 0.0 and e < 0.0)
-        if not saturated:
+        if not saturated and abs(e) < SURGE_INTEGRATION_BAND:
             self.integral = clamp(self.integral + cfg.SPD_KI * e * dt, -cfg.SPD_IMAX, cfg.SPD_IMAX)
         return clamp(raw, 0.0, max_rpm)
