@@ -16,13 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-from protocols.route import Route, parse_route_csv
+from protocols.route import BUILTIN_ROUTE_NAMES, Route, parse_route_csv
 from protocols.site import (ROUTE_FILE, SEABED_FILE, SITE_SEED, VENT_XY, Seabed, builtin_route_text,
                             builtin_seabed, hydrothermal_route, hydrothermal_seabed)
 
 log = logging.getLogger(__name__)
 
-BUILTIN_ROUTE_NAMES = ("builtin", "builtin:hydrothermal")
+__all__ = ["BUILTIN_ROUTE_NAMES", "generate", "load_builtin_route", "load_builtin_seabed", "plot_site",
+           "shipped_matches_generator", "write_site"]
 
 
 def load_builtin_route() -> Route:
@@ -119,13 +120,17 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     if not (args.write or args.plot or args.check):
         parser.error("give --write DIR, --plot PNG and/or --check")
-    if args.write:
-        for path in write_site(args.write, args.seed):
-            log.info("wrote %s", path)
-    if args.plot:
-        route, seabed = generate(args.seed)
-        plot_site(route, seabed, args.plot)
-        log.info("wrote %s", args.plot)
+    try:
+        if args.write:
+            for path in write_site(args.write, args.seed):
+                log.info("wrote %s", path)
+        if args.plot:
+            route, seabed = generate(args.seed)
+            plot_site(route, seabed, args.plot)
+            log.info("wrote %s", args.plot)
+    except OSError as e:
+        print(f"companion.builtin: cannot write {e.filename}: {e.strerror}", file=sys.stderr)
+        return 2
     if args.check:
         problems = shipped_matches_generator(args.seed)
         for p in problems:

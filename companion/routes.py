@@ -57,6 +57,8 @@ def load_route(path: str | os.PathLike, *, max_rows: int = MAX_ROUTE_ROWS) -> Ro
     """Load and validate a route CSV file (or the built-in route by name)."""
     if is_builtin_route(path):
         return builtin_route()
+    if str(path).startswith("builtin:"):
+        raise InputError(str(path), None, None, f"unknown built-in route (known: {', '.join(BUILTIN_ROUTE_NAMES)})")
     route = parse_route_csv(read_text_file(path, MAX_ROUTE_BYTES), source=str(path), max_rows=max_rows)
     log.info("loaded route %s: %d points over %.1f s", path, route.n, route.duration)
     return route

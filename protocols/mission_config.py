@@ -37,8 +37,8 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from protocols.errors import InputError
+from protocols.route import BUILTIN_ROUTE_NAMES
 
-BUILTIN_ROUTES = ("builtin", "builtin:hydrothermal")
 NAME_PATTERN = re.compile(r"^[a-z][a-z0-9_-]{0,63}$")
 MAX_SEED = 2**63 - 1
 MAX_BUDGET = 10**12
@@ -80,7 +80,7 @@ class MissionConfig:
 
     @property
     def route_is_builtin(self) -> bool:
-        return self.route in BUILTIN_ROUTES
+        return self.route in BUILTIN_ROUTE_NAMES
 
 
 # ---- schema: section -> key -> (kind, rule check returning an error text or None) ---------------------------
@@ -108,8 +108,8 @@ def _nonempty(v: str) -> str | None:
 def _route(v: str) -> str | None:
     if not v.strip():
         return "must not be empty"
-    if v.startswith("builtin") and v not in BUILTIN_ROUTES:
-        return f"unknown built-in route {v!r} (known: {', '.join(BUILTIN_ROUTES)})"
+    if v.startswith("builtin:") and v not in BUILTIN_ROUTE_NAMES:
+        return f"unknown built-in route {v!r} (known: {', '.join(BUILTIN_ROUTE_NAMES)})"
     return None
 
 

@@ -44,6 +44,7 @@ MAX_DEPTH_M = 11_000.0                # deepest ocean
 MAX_HORIZONTAL_M = 1_000_000.0        # 1000 km from the local origin
 YAW_WRAP_DEG = 180.0                  # a larger step between rows is a wrap
 COMMENT = "#"
+BUILTIN_ROUTE_NAMES = ("builtin", "builtin:hydrothermal")   # names of the shipped route wherever a path goes
 BOM = "\ufeff"
 
 

@@ -140,6 +140,11 @@ def test_bad_names(key, value, words):
     assert e.field == f"mission.{key}" and words in e.rule
 
 
+def test_a_file_whose_name_starts_with_builtin_is_just_a_file():
+    m = parse_mission_toml('[mission]\nname = "m"\nroute = "builtin_routes/a.csv"\n')
+    assert not m.route_is_builtin
+
+
 def test_method_must_be_a_name():
     e = error_of(_with("compression", "method", '"i s m a"'))
     assert e.field == "compression.method" and "not a name" in e.rule

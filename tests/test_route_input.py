@@ -223,6 +223,11 @@ def test_load_route_file_and_builtin_name(tmp_path):
     assert load_route("builtin").n == 215 and load_route("builtin:hydrothermal").n == 215
 
 
+def test_unknown_builtin_route_name():
+    with pytest.raises(InputError, match="builtin:atlantis: unknown built-in route"):
+        load_route("builtin:atlantis")
+
+
 def test_missing_file(tmp_path):
     with pytest.raises(InputError, match="file not found"):
         load_route(tmp_path / "nope.csv")

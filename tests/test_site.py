@@ -40,6 +40,14 @@ def test_check_cli_reports_agreement(capsys):
     assert builtin.main(["--check"]) == 0
 
 
+def test_unwritable_output_is_one_line_and_exit_2(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert builtin.main(["--write", str(blocker / "sub")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("companion.builtin: cannot write")
+
+
 def test_plot_writes_a_png(tmp_path):
     out = tmp_path / "site.png"
     assert builtin.main(["--plot", str(out)]) == 0
