@@ -15,7 +15,8 @@ told; a jammed fin holds its angle; a leak raises the sensors' leak flag and, wi
 
 ``psi`` in ``eta`` is continuous (not wrapped); the sensors report yaw wrapped to [-pi, pi).
 ``crashed`` means the hull touches the seabed (altitude of the centre below half the diameter); the
-surface is not a crash (SURFACE mode ends there): above z = 0 buoyancy fades with the submerged fraction.
+surface is not a crash (SURFACE mode ends there): ``surfaced`` means the hull breaks the surface, where
+buoyancy fades with the submerged fraction.
 """
 
 from __future__ import annotations
@@ -245,10 +246,6 @@ class Plant:
         if f.leak and f.leak_rate_kg_s:
             self._leaked_kg += f.leak_rate_kg_s * dt
         W = (self.vehicle.mass_kg + self._leaked_kg) * self.vehicle.g_m_s2
-        # buoyancy fades as the hull leaves the water (submerged fraction of a horizontal cylinder, linear)
-        half_d = 0.5 * self.vehicle.diameter_m
-        if z < half_d:
-            W += (0.5 - 0.5 * max(-1.0, z / half_d)) * self.vehicle.buoyancy_n   # W - B = W0 - B * submerged
         self._s = rk4_step(s, self._act, target[0], target[1], target[2], self._lag_half, self._lag_full,
                            water[0], water[1], water[2], W, dt, self._constants)
         self._steps += 1

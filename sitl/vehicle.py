@@ -12,7 +12,9 @@ Reference implementation followed term by term: T. I. Fossen, PythonVehicleSimul
 ``vehicles/remus100.py`` and ``lib/gnc.py`` (``Hmtrx``, ``m2c``, ``gvect``, ``forceLiftDrag``,
 ``crossFlowDrag``, ``Hoerner``, ``Rzyx``, ``Tzyx``). Where this model differs it says so:
 - the propeller advance speed uses the speed through the water U_r (Fossen's script uses speed over ground);
-- hull lift/drag is also defined for flow from astern (angle of attack measured from the hull line);
+- hull lift/drag is also defined for flow from astern (angle of attack a measured from the hull line),
+  and the lift coefficient is CL_alpha sin(a) cos(a): Fossen's CL_alpha a to first order, but zero for
+  broadside flow (a = 90 deg), where a symmetric hull has no lift and cross-flow drag takes over;
 - the cross-flow strip integral is evaluated exactly (Fossen sums 21 strips) and, the hull being
   axisymmetric, acts in the vertical plane (heave, pitch) as well as the horizontal one.
 
@@ -321,7 +323,7 @@ class VehicleModel:
             one_minus_t=1.0 - P.thrust_deduction, wake=P.advance_speed_ratio,
             k_rudder=0.5 * P.rho_kg_m3 * P.rudder_area_m2 * P.rudder_lift_coefficient,
             k_stern=0.5 * P.rho_kg_m3 * P.stern_area_m2 * P.stern_lift_coefficient,
-            x_r=P.rudder_x_m, x_s=P.stern_x_m,
+            x_r=P.rudder_x_m, x_s=P.stern_x_m, half_diameter=P.diameter_m / 2.0,
         )
         head = [values[name] for name in CONSTANT_NAMES[:_N_SCALARS]]
         return np.array(head + list(self.D_linear) + list(np.diag(self.MA)) + list(sym.ravel())
@@ -338,7 +340,8 @@ class VehicleModel:
 
 _SCALAR_NAMES = ("rho", "half_length", "buoyancy_n", "xg", "yg", "zg", "xb", "yb", "zb", "CD_0", "CL_alpha",
                  "k_induced", "q_hull", "k_cross", "decay", "munk", "prop_diameter", "kt0", "kq0", "dkt", "dkq",
-                 "thrust_c", "torque_c", "one_minus_t", "wake", "k_rudder", "k_stern", "x_r", "x_s")
+                 "thrust_c", "torque_c", "one_minus_t", "wake", "k_rudder", "k_stern", "x_r", "x_s",
+                 "half_diameter")
 _N_SCALARS = len(_SCALAR_NAMES)
 CONSTANT_NAMES = _SCALAR_NAMES + tuple(f"D{i}{i}" for i in range(1, 7)) + tuple(f"A{i}{i}" for i in range(1, 7)) \
     + tuple(f"MRB{i}{j}" for i in range(6) for j in range(6)) + tuple(f"Minv{i}{j}" for i in range(6) for j in range(6))
@@ -381,12 +384,14 @@ def equations_of_motion(s, delta_r, delta_s, n_rpm, vn, ve, vd, W, c):
     decay, munk = c[14], c[15]
     Dp, kt0, kq0, dkt, dkq, thrust_c, torque_c, one_minus_t, wake = \
         c[16], c[17], c[18], c[19], c[20], c[21], c[22], c[23], c[24]
-    k_rudder, k_stern, x_r, x_s = c[25], c[26], c[27], c[28]
+    k_rudder, k_stern, x_r, x_s, half_d = c[25], c[26], c[27], c[28], c[29]
     d11, d22, d33, d44, d55, d66 = c[_D0], c[_D0 + 1], c[_D0 + 2], c[_D0 + 3], c[_D0 + 4], c[_D0 + 5]
     A11, A22, A33, A44, A55, A66 = c[_A0], c[_A0 + 1], c[_A0 + 2], c[_A0 + 3], c[_A0 + 4], c[_A0 + 5]
 
-    phi, theta, psi = s[3], s[4], s[5]
+    z, phi, theta, psi = s[2], s[3], s[4], s[5]
     u, v, w, p, q, r = s[6], s[7], s[8], s[9], s[10], s[11]
+    if z < half_d:      # breaking the surface: buoyancy of the submerged fraction (horizontal cylinder, linear)
+        B = B * max(0.0, 0.5 + 0.5 * z / half_d)
     cphi, sphi, cth, sth = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
     cpsi, spsi = math.cos(psi), math.sin(psi)
     out = np.empty(12)
@@ -417,8 +422,7 @@ def equations_of_motion(s, delta_r, delta_s, n_rpm, vn, ve, vd, W, c):
     Z_hull = 0.0
     if U_xz2 > 1e-18:
         U_xz = math.sqrt(U_xz2)
-        alpha = math.atan2(w, abs(u))
-        CL = CL_alpha * alpha
+        CL = CL_alpha * w * abs(u) / U_xz2          # CL_alpha sin(a) cos(a), a = atan2(w, |u|)
         CD = CD_0 + CL * CL * k_induced
         qd = q_hull * U_r2
         F_drag = qd * CD

@@ -1,0 +1,411 @@
+"""Physics of the 6-DOF REMUS 100 plant shown right, not just run (seed eqs. 1-13, Fossen's remus100)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from protocols.errors import InputError
+from sitl.environment import Current, Environment, FlatSeabed, VentPlume
+from sitl.plant import ActuatorCommand, Plant
+from sitl.vehicle import (VehicleModel, hoerner_cd_2d, load_vehicle, rotation_body_to_ned, skew, transform_h,
+                          with_changes)
+
+FULL_RPM = 1525.0
+
+
+@pytest.fixture(scope="module")
+def remus():
+    return load_vehicle("remus100")
+
+
+def deep_water(current: Current | None = None, plume: VentPlume | None = None) -> Environment:
+    return Environment(current=current or Current(), plume=plume, seabed=FlatSeabed(200.0))
+
+
+def at_depth(z: float = 20.0, yaw: float = 0.0) -> list[float]:
+    return [0.0, 0.0, z, 0.0, 0.0, yaw]
+
+
+# ---- parameters --------------------------------------------------------------------------------------
+
+def test_remus100_parameters_follow_fossen(remus):
+    assert (remus.length_m, remus.diameter_m, remus.mass_kg) == (1.6, 0.19, 31.9)
+    assert remus.max_rpm == 1525.0
+    assert remus.max_fin_rad == pytest.approx(math.radians(15.0))
+    assert remus.rudder_time_constant_s == 0.1 and remus.rpm_time_constant_s == 1.0
+    model = VehicleModel(remus)
+    # Property I: M = M^T > 0
+    assert np.allclose(model.M, model.M.T)
+    assert np.all(np.linalg.eigvalsh(model.M) > 0)
+    # Lamb's k-factors of a 1.6 x 0.19 spheroid: k1 ~ 0.027, k2 ~ 0.95 (slender body: k2 -> 1)
+    k1, k2 = model.MA[0, 0] / remus.mass_kg, model.MA[1, 1] / remus.mass_kg
+    assert 0.01 < k1 < 0.05 and 0.9 < k2 < 1.0
+    assert hoerner_cd_2d(0.19, 0.19) == pytest.approx(1.198, abs=0.005)
+
+
+def test_rigid_body_mass_matrix_in_co_is_fossen_h_transform(remus):
+    model = VehicleModel(remus)
+    m, zg = remus.mass_kg, remus.cg_m[2]
+    # M_RB(CO) = H^T M_RB(CG) H puts m z_g in the surge-pitch and sway-roll couplings (Fossen eq. 3.44)
+    assert model.MRB[0, 4] == pytest.approx(m * zg) and model.MRB[1, 3] == pytest.approx(-m * zg)
+    h = transform_h(np.array([0.0, 0.0, zg]))
+    assert np.allclose(np.linalg.inv(h), transform_h(np.array([0.0, 0.0, -zg])))   # inv H(r) = H(-r)
+    assert np.allclose(skew([1.0, 2.0, 3.0]) @ [4.0, 5.0, 6.0], np.cross([1.0, 2.0, 3.0], [4.0, 5.0, 6.0]))
+
+
+# ---- equations of motion against a matrix-form reference ------------------------------------------------
+
+def _reference_derivative(model: VehicleModel, state, delta_r, delta_s, n_rpm, water, W):
+    """Fossen's matrix form written independently: M nu_r_dot = tau - C(nu_r) nu_r - D nu_r - g(eta)."""
+    P = model.params
+    eta, nu_r = np.asarray(state[:6]), np.asarray(state[6:])
+    phi, theta, psi = eta[3:]
+    R = rotation_body_to_ned(phi, theta, psi)
+    T = np.array([[1, math.sin(phi) * math.tan(theta), math.cos(phi) * math.tan(theta)],
+                  [0, math.cos(phi), -math.sin(phi)],
+                  [0, math.sin(phi) / math.cos(theta), math.cos(phi) / math.cos(theta)]])
+    eta_dot = np.concatenate([R @ nu_r[:3] + np.asarray(water), T @ nu_r[3:]])          # eq. (2)-(4)
+
+    def m2c(M, nu):
+        M = 0.5 * (M + M.T)
+        a = M[:3, :3] @ nu[:3] + M[:3, 3:] @ nu[3:]
+        b = M[3:, :3] @ nu[:3] + M[3:, 3:] @ nu[3:]
+        C = np.zeros((6, 6))
+        C[:3, 3:] = -skew(a)
+        C[3:, :3] = -skew(a)
+        C[3:, 3:] = -skew(b)
+        return C
+
+    CA = m2c(model.MA, nu_r)                                                         # eq. (6)-(7)
+    for i, j in ((4, 0), (0, 4), (4, 2), (2, 4), (5, 0), (0, 5), (5, 1), (1, 5)):
+        CA[i, j] = 0.0                                                               # Fossen: no Munk terms
+    C = m2c(model.MRB, nu_r) + CA                                                    # eq. (11)
+    u, v, w = nu_r[:3]
+    U_r = float(np.linalg.norm(nu_r[:3]))
+    D = np.diag(model.D_linear)                                                      # eq. (8)-(10)
+    D[0, 0] *= math.exp(-3 * U_r)
+    D[1, 1] *= math.exp(-3 * U_r)
+    xg, yg, zg = P.cg_m
+    B = P.buoyancy_n
+    st, ct, sp, cp = math.sin(theta), math.cos(theta), math.sin(phi), math.cos(phi)
+    g = np.array([(W - B) * st, -(W - B) * ct * sp, -(W - B) * ct * cp,                # eq. (12)
+                  -(yg * W) * ct * cp + (zg * W) * ct * sp, (zg * W) * st + (xg * W) * ct * cp,
+                  -(xg * W) * ct * sp - (yg * W) * st])
+    rho = P.rho_kg_m3
+    n = n_rpm / 60
+    Va = P.advance_speed_ratio * U_r
+    X_prop = rho * P.prop_diameter_m ** 4 * (P.kt_0 * n * n + (P.kt_max - P.kt_0) / P.advance_ratio_max
+                                             * Va / P.prop_diameter_m * n)
+    K_prop = rho * P.prop_diameter_m ** 5 * (P.kq_0 * n * n + (P.kq_max - P.kq_0) / P.advance_ratio_max
+                                             * Va / P.prop_diameter_m * n) * P.prop_roll_moment_scale
+    alpha = math.atan2(w, u)                                                          # forward flow here
+    CL = model.CL_alpha * math.sin(alpha) * math.cos(alpha)
+    CD = model.CD_0 + CL ** 2 / (math.pi * P.oswald_efficiency * P.diameter_m ** 2 / model.S)
+    F_d, F_l = 0.5 * rho * U_r ** 2 * model.S * CD, 0.5 * rho * U_r ** 2 * model.S * CL
+    tau_ld = np.array([-math.cos(alpha) * F_d + math.sin(alpha) * F_l, 0,
+                       -math.sin(alpha) * F_d - math.cos(alpha) * F_l, 0, 0, 0])
+    xs = (np.arange(4000) + 0.5) / 4000 * P.length_m - P.length_m / 2                 # fine strips
+    dx = P.length_m / 4000
+    k = 0.5 * rho * P.diameter_m * model.cross_flow_cd
+    sway, heave = nu_r[1] + xs * nu_r[5], nu_r[2] - xs * nu_r[4]
+    tau_cf = np.array([0, -k * np.sum(sway * np.abs(sway)) * dx, -k * np.sum(heave * np.abs(heave)) * dx, 0,
+                       k * np.sum(xs * heave * np.abs(heave)) * dx, -k * np.sum(xs * sway * np.abs(sway)) * dx])
+    U_rh2, U_rv2 = u * u + v * v, u * u + w * w
+    Y_r = -0.5 * rho * U_rh2 * P.rudder_area_m2 * P.rudder_lift_coefficient * delta_r
+    Z_s = -0.5 * rho * U_rv2 * P.stern_area_m2 * P.stern_lift_coefficient * delta_s
+    tau = np.array([(1 - P.thrust_deduction) * X_prop + Y_r * delta_r + Z_s * delta_s, Y_r, Z_s, K_prop,
+                    -P.stern_x_m * Z_s, P.rudder_x_m * Y_r])
+    nu_r_dot = np.linalg.solve(model.M, tau + tau_ld + tau_cf - (C + D) @ nu_r - g)   # eq. (1)
+    return np.concatenate([eta_dot, nu_r_dot])
+
+
+def test_scalar_equations_match_fossen_matrix_form(remus):
+    model = VehicleModel(remus)
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        state = np.concatenate([rng.uniform(-5, 5, 2), [rng.uniform(1, 50)], rng.uniform(-0.5, 0.5, 3),
+                                [rng.uniform(0.3, 2.5)], rng.uniform(-0.3, 0.3, 2), rng.uniform(-0.3, 0.3, 3)])
+        dr, ds = rng.uniform(-0.26, 0.26, 2)
+        n = rng.uniform(100, 1525)
+        water = rng.uniform(-0.3, 0.3, 3)
+        W = remus.weight_n + rng.uniform(-2, 2)
+        ours = model.derivative(state, dr, ds, n, water, W)
+        ref = _reference_derivative(model, state, dr, ds, n, water, W)
+        assert np.allclose(ours, ref, rtol=1e-5, atol=1e-7), (ours - ref)
+
+
+# ---- validation runs -------------------------------------------------------------------------------------
+
+def test_neutral_vehicle_at_rest_stays_put(remus):
+    assert remus.buoyancy_kg == remus.mass_kg                     # Fossen's REMUS: W = B
+    plant = Plant(remus, deep_water(), eta0=at_depth())
+    plant.run(ActuatorCommand(), 60.0)
+    assert np.allclose(plant.eta, at_depth(), atol=1e-9)
+    assert np.allclose(plant.nu, 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("ballast_kg, direction", [(0.5, +1), (-0.5, -1)])
+def test_heavy_sinks_light_floats_at_the_terminal_speed_of_the_drag_balance(remus, ballast_kg, direction):
+    vehicle = with_changes(remus, buoyancy_kg=remus.mass_kg - ballast_kg)
+    plant = Plant(vehicle, deep_water(), eta0=at_depth(50.0))
+    plant.run(ActuatorCommand(), 60.0)
+    w = plant.nu[2]
+    assert np.sign(w) == direction
+    # terminal heave speed: (W - B) = D33 w + (cross-flow + hull parasitic drag, no lift broadside) w|w|
+    model = plant.model
+    quad = model.cross_flow_cd * 0.5 * vehicle.rho_kg_m3 * vehicle.diameter_m * vehicle.length_m \
+        + 0.5 * vehicle.rho_kg_m3 * model.S * model.CD_0
+    net = abs(ballast_kg) * vehicle.g_m_s2
+    expected = (-model.D_linear[2] + math.sqrt(model.D_linear[2] ** 2 + 4 * quad * net)) / (2 * quad)
+    assert abs(w) == pytest.approx(expected, rel=0.01)
+    assert abs(plant.eta[4]) < 1e-4 and abs(plant.nu[0]) < 1e-6     # sinks level, no spurious surge
+
+
+def test_full_rpm_settles_where_thrust_equals_drag_near_2_5_m_s(remus):
+    plant = Plant(remus, deep_water(), eta0=at_depth())
+    plant.run(ActuatorCommand(rpm=FULL_RPM), 60.0)
+    u = plant.nu[0]
+    assert 2.4 < u < 2.7                                         # Fossen: 2.5 m/s at 1525 rpm
+    plant.run(ActuatorCommand(rpm=FULL_RPM), 10.0)
+    assert plant.nu[0] == pytest.approx(u, abs=2e-3)              # settled
+    model = plant.model
+    n, U = FULL_RPM / 60, plant.speed_through_water_m_s
+    P = remus
+    thrust = (1 - P.thrust_deduction) * P.rho_kg_m3 * P.prop_diameter_m ** 4 * (
+        P.kt_0 * n * n + (P.kt_max - P.kt_0) / P.advance_ratio_max * P.advance_speed_ratio * U / P.prop_diameter_m * n)
+    drag = 0.5 * P.rho_kg_m3 * model.S * model.CD_0 * U * U + model.D_linear[0] * math.exp(-3 * U) * U
+    assert thrust == pytest.approx(drag, rel=0.01)
+
+
+def _turn(vehicle, rudder_rad: float, seconds: float = 90.0):
+    plant = Plant(vehicle, deep_water(), eta0=at_depth())
+    plant.run(ActuatorCommand(rpm=FULL_RPM), 20.0)
+    track = []
+    for _ in range(int(seconds / plant.dt)):
+        plant.step(ActuatorCommand(rudder_rad=rudder_rad, rpm=FULL_RPM))
+        track.append(plant.eta)
+    return plant, np.array(track)
+
+
+def test_full_rudder_turning_circle_is_plausible(remus):
+    plant, track = _turn(remus, remus.max_rudder_rad)
+    steady = track[len(track) // 2:]
+    diameter = 0.5 * (np.ptp(steady[:, 0]) + np.ptp(steady[:, 1]))
+    u, v, r = plant.nu[0], plant.nu[1], plant.nu[5]
+    assert r > 0                                                  # positive rudder turns to starboard
+    assert diameter == pytest.approx(2 * math.hypot(u, v) / r, rel=0.03)   # steady turn: D = 2 U / r
+    assert 10.0 < diameter < 40.0                                 # REMUS-size: tens of metres, not hundreds
+    assert abs(steady[:, 2].max() - steady[:, 2].min()) < 2.0      # no wild depth excursions
+
+
+def test_mirrored_rudder_gives_mirrored_turn(remus):
+    no_torque = with_changes(remus, prop_roll_moment_scale=0.0)   # the propeller torque is not mirror-symmetric
+    _, port = _turn(no_torque, -0.2, 40.0)
+    _, stbd = _turn(no_torque, +0.2, 40.0)
+    mirror = np.array([1, -1, 1, -1, 1, -1])
+    assert np.allclose(port, stbd * mirror, atol=1e-9)
+    _, port = _turn(remus, -0.2, 40.0)                              # with torque: nearly mirrored
+    _, stbd = _turn(remus, +0.2, 40.0)
+    assert np.max(np.abs(port[:, :3] - (stbd * mirror)[:, :3])) < 0.02 * np.ptp(stbd[:, 0])
+
+
+def test_no_thrust_in_uniform_current_relative_velocity_decays_and_vehicle_drifts(remus):
+    current = Current(0.3, 45.0)
+    plant = Plant(remus, deep_water(current), eta0=at_depth(yaw=math.radians(100.0)))
+    assert np.linalg.norm(plant.nu_r[:3]) == pytest.approx(0.3)  # starts still over ground
+    plant.run(ActuatorCommand(), 150.0)
+    assert np.linalg.norm(plant.nu_r) < 0.003
+    ground_ned = rotation_body_to_ned(*plant.eta[3:]) @ plant.nu[:3]
+    assert np.allclose(ground_ned, [0.3 * math.cos(math.pi / 4), 0.3 * math.sin(math.pi / 4), 0.0], atol=0.003)
+
+
+def test_no_thrust_mechanical_energy_relative_to_water_decays(remus):
+    nu0 = [2.0, 0.2, -0.1, 0.05, 0.1, 0.3]
+    plant = Plant(remus, deep_water(Current(0.2, 300.0)), eta0=at_depth(), nu0=nu0)
+    W, zg = remus.weight_n, remus.cg_m[2]
+
+    def energy():
+        phi, theta = plant.eta[3], plant.eta[4]
+        return plant.kinetic_energy_relative_j() + W * zg * (1 - math.cos(phi) * math.cos(theta))
+
+    e0, ke0 = energy(), plant.kinetic_energy_relative_j()
+    previous = e0
+    for _ in range(3000):
+        plant.step(ActuatorCommand())
+        e = energy()
+        assert e <= previous + 1e-9
+        previous = e
+    assert plant.kinetic_energy_relative_j() < 0.01 * ke0
+
+
+def test_plume_lifts_vehicle_near_its_axis_not_far_from_it(remus):
+    plume = VentPlume(0.0, 0.0, vent_depth_m=30.0, speed_m_s=0.18, reference_height_m=2.0, tilt_deg=2.5)
+    on_axis = Plant(remus, deep_water(plume=plume), eta0=[2.0 * math.tan(math.radians(2.5)), 0, 28.0, 0, 0, 0])
+    far = Plant(remus, deep_water(plume=plume), eta0=[40.0, 0.0, 28.0, 0, 0, 0])
+    for plant in (on_axis, far):
+        plant.run(ActuatorCommand(), 60.0)
+    # carried up: its vertical speed over ground has become the plume's where it now is
+    assert on_axis.eta[2] < 28.0 - 4.0
+    x, y, z = on_axis.eta[:3]
+    w_ground = (rotation_body_to_ned(*on_axis.eta[3:]) @ on_axis.nu[:3])[2]
+    assert w_ground == pytest.approx(plume.velocity(x, y, z)[2], abs=0.01)
+    assert w_ground < -0.1
+    assert abs(far.eta[2] - 28.0) < 0.01 and abs(far.nu[2]) < 1e-3
+
+
+def test_halving_the_step_changes_a_60_s_run_by_less_than_a_centimetre(remus):
+    env = lambda: deep_water(Current(0.15, 60.0))                  # noqa: E731
+    command = ActuatorCommand(rudder_rad=0.1, stern_rad=-0.05, rpm=1200.0)
+    coarse = Plant(remus, env(), dt=0.02, eta0=at_depth())
+    fine = Plant(remus, env(), dt=0.01, eta0=at_depth())
+    coarse.run(command, 60.0)
+    fine.run(command, 60.0)
+    assert coarse.t == pytest.approx(60.0) and fine.t == pytest.approx(60.0)
+    assert np.linalg.norm(coarse.eta[:3] - fine.eta[:3]) < 0.01
+    assert np.ptp([coarse.eta[0], 0.0]) > 10.0                    # it did move
+
+
+def test_actuators_saturate_and_lag(remus):
+    plant = Plant(remus, deep_water(), eta0=at_depth())
+    plant.step(ActuatorCommand(rudder_rad=1.0, stern_rad=-1.0, rpm=5000.0))
+    delta_r, delta_s, n = plant.actuators
+    assert delta_r == pytest.approx(remus.max_rudder_rad * (1 - math.exp(-0.02 / 0.1)))   # exact first-order lag
+    assert n == pytest.approx(remus.max_rpm * (1 - math.exp(-0.02 / 1.0)))
+    plant.run(ActuatorCommand(rudder_rad=1.0, stern_rad=-1.0, rpm=5000.0), 10.0)
+    assert np.allclose(plant.actuators, [remus.max_rudder_rad, -remus.max_stern_rad, remus.max_rpm], rtol=1e-4)
+
+
+def test_non_finite_command_is_rejected_and_actuators_hold(remus, caplog):
+    plant = Plant(remus, deep_water(), eta0=at_depth())
+    plant.run(ActuatorCommand(rudder_rad=0.1, rpm=800.0), 2.0)
+    before = plant.actuators
+    plant.step(ActuatorCommand(rudder_rad=float("nan"), rpm=800.0))
+    assert np.all(np.isfinite(plant.eta)) and np.allclose(plant.actuators, before, atol=1e-12)
+    assert "non-finite" in caplog.text
+
+
+def test_positive_stern_plane_dives(remus):
+    plant = Plant(remus, deep_water(), eta0=at_depth())
+    plant.run(ActuatorCommand(rpm=FULL_RPM), 10.0)
+    plant.run(ActuatorCommand(stern_rad=0.1, rpm=FULL_RPM), 5.0)
+    assert plant.eta[4] < -0.05 and plant.eta[2] > 20.5            # bow down, deeper
+
+
+# ---- faults --------------------------------------------------------------------------------------------
+
+def test_failed_propeller_gives_no_thrust(remus):
+    plant = Plant(remus, deep_water(), eta0=at_depth())
+    plant.run(ActuatorCommand(rpm=FULL_RPM), 30.0)
+    plant.faults.propeller_failed = True
+    plant.run(ActuatorCommand(rpm=FULL_RPM), 60.0)
+    assert abs(plant.actuators[2]) < 1e-6 * FULL_RPM
+    assert plant.nu[0] < 0.3
+
+
+def test_jammed_fin_holds_its_angle(remus):
+    plant = Plant(remus, deep_water(), eta0=at_depth())
+    plant.faults.rudder_jammed_rad = 0.12
+    plant.faults.stern_jammed_rad = -0.05
+    plant.run(ActuatorCommand(rudder_rad=-0.2, stern_rad=0.2, rpm=FULL_RPM), 10.0)
+    assert plant.actuators[0] == pytest.approx(0.12) and plant.actuators[1] == pytest.approx(-0.05)
+    assert plant.nu[5] > 0                                         # turning the jammed way
+
+
+def test_leak_raises_sensor_flag_and_the_water_taken_in_sinks_the_vehicle(remus):
+    plant = Plant(remus, deep_water(), eta0=at_depth())
+    assert not plant.sense().leak
+    plant.faults.leak = True
+    plant.faults.leak_rate_kg_s = 0.05
+    plant.run(ActuatorCommand(), 30.0)
+    assert plant.sense().leak
+    assert plant.weight_n == pytest.approx((remus.mass_kg + 1.5) * remus.g_m_s2)
+    assert plant.nu[2] > 0.05 and plant.eta[2] > 21.0
+
+
+def test_scheduled_faults_apply_at_their_time(remus):
+    from sitl.plant import FaultEvent
+    plant = Plant(remus, deep_water(), eta0=at_depth(),
+                  fault_schedule=[FaultEvent(1.0, "propeller_failure"), FaultEvent(0.5, "rudder_jam")])
+    plant.run(ActuatorCommand(rudder_rad=0.1, rpm=FULL_RPM), 0.4)
+    assert plant.faults.rudder_jammed_rad is None
+    plant.run(ActuatorCommand(rudder_rad=0.1, rpm=FULL_RPM), 0.2)
+    jam = plant.faults.rudder_jammed_rad
+    assert jam is not None and 0 < jam < 0.1
+    assert not plant.faults.propeller_failed
+    plant.run(ActuatorCommand(rudder_rad=-0.1, rpm=FULL_RPM), 0.5)
+    assert plant.faults.propeller_failed and plant.actuators[0] == pytest.approx(jam)
+
+
+# ---- seabed, surface, reset, determinism ------------------------------------------------------------------
+
+def test_altitude_crash_and_surface(remus):
+    env = Environment(seabed=FlatSeabed(10.0))
+    plant = Plant(remus, env, eta0=[0, 0, 9.0, 0, 0, 0])
+    assert plant.altitude_m == pytest.approx(1.0) and not plant.crashed
+    plant.eta = [0, 0, 9.95, 0, 0, 0]
+    assert plant.crashed
+    assert Plant(remus, Environment(), eta0=at_depth()).altitude_m == math.inf
+    light = with_changes(remus, buoyancy_kg=remus.mass_kg + 0.5)
+    floater = Plant(light, Environment(), eta0=at_depth(2.0))
+    floater.run(ActuatorCommand(), 60.0)
+    depths = []
+    for _ in range(1500):
+        floater.step(ActuatorCommand())
+        depths.append(floater.eta[2])
+    # floats where the submerged fraction carries the weight: 0.5 + 0.5 z / (D/2) = m / B
+    half_d = remus.diameter_m / 2
+    z_float = half_d * (2 * remus.mass_kg / light.buoyancy_kg - 1)
+    assert np.mean(depths) == pytest.approx(z_float, abs=0.01)
+    assert floater.surfaced and max(depths) < half_d + 0.02
+
+
+def test_reset_and_seeded_determinism(remus):
+    from sitl.scenario import load_scenario
+
+    def run(seed):
+        scenario = load_scenario("pool")
+        scenario.seed = seed
+        plant = scenario.make_plant()
+        out = []
+        for k in range(500):
+            plant.step(ActuatorCommand(rudder_rad=0.05, rpm=1000.0))
+            out.append(plant.sense())
+        return plant, out
+
+    plant_a, a = run(1)
+    _, b = run(1)
+    _, c = run(2)
+    assert a == b
+    assert a != c
+    plant_a.reset()
+    assert plant_a.t == 0.0 and np.allclose(plant_a.actuators, 0.0)
+
+
+def test_vehicle_file_errors_are_one_line(tmp_path, remus):
+    text = (load_vehicle.__globals__["_builtin_vehicle_path"]("remus100")).read_text()
+    cases = {
+        "mass_kg = 31.9": ("mass_kg = -1", "rigid_body.mass_kg", "> 0"),
+        "max_deg = 15.0                  # deltaMax_r": ("max_deg = \"big\"", "rudder.max_deg", "number"),
+        "[propeller]": ("[propeller]\nblades = 3", "propeller.blades", "unknown key"),
+        "name = \"remus100\"": ("name = ", None, "invalid TOML"),
+    }
+    for old, (new, field, rule) in cases.items():
+        bad = tmp_path / "bad.toml"
+        bad.write_text(text.replace(old, new, 1))
+        with pytest.raises(InputError) as info:
+            load_vehicle(str(bad))
+        message = str(info.value)
+        assert "\n" not in message and rule in message and str(bad) in message
+        if field:
+            assert f"field '{field}'" in message
+            assert info.value.line is not None
+            assert new.splitlines()[-1] in bad.read_text().splitlines()[info.value.line - 1]
+    missing = tmp_path / "short.toml"
+    missing.write_text(text.replace("yaw_time_constant_s = 1.0", ""))
+    with pytest.raises(InputError, match="damping.yaw_time_constant_s.*required"):
+        load_vehicle(str(missing))
+    with pytest.raises(InputError, match="file not found"):
+        load_vehicle(str(tmp_path / "nope.toml"))
