@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from protocols.errors import InputError
-from protocols.route import BUILTIN_ROUTE_NAMES
+from protocols.route import BUILTIN_ROUTE_NAMES, printable
 
 NAME_PATTERN = re.compile(r"^[a-z][a-z0-9_-]{0,63}$")
 MAX_SEED = 2**63 - 1
@@ -160,9 +160,10 @@ def parse_mission_toml(text: str, source: str = "<memory>") -> MissionConfig:
 
     for section, value in doc.items():
         if section not in SCHEMA and not isinstance(value, dict):
-            raise InputError(source, None, section, f"key outside any section (sections: {', '.join(SCHEMA)})")
+            raise InputError(source, None, printable(section),
+                             f"key outside any section (sections: {', '.join(SCHEMA)})")
         if section not in SCHEMA:
-            raise InputError(source, None, section, f"unknown section (known: {', '.join(SCHEMA)})")
+            raise InputError(source, None, printable(section), f"unknown section (known: {', '.join(SCHEMA)})")
         if not isinstance(value, dict):
             raise InputError(source, None, section, f"must be a table [{section}]")
     if "mission" not in doc:
@@ -173,7 +174,7 @@ def parse_mission_toml(text: str, source: str = "<memory>") -> MissionConfig:
         table = doc.get(section, {})
         for key in table:
             if key not in keys:
-                raise InputError(source, None, f"{section}.{key}",
+                raise InputError(source, None, f"{section}.{printable(key)}",
                                  f"unknown key (known in [{section}]: {', '.join(keys)})")
         for key in REQUIRED.get(section, ()):
             if key not in table:

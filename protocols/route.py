@@ -48,6 +48,12 @@ BUILTIN_ROUTE_NAMES = ("builtin", "builtin:hydrothermal")   # names of the shipp
 BOM = "\ufeff"
 
 
+def printable(text: str, limit: int = 40) -> str:
+    """A user-supplied name made safe for a one-line message: control characters escaped, length capped."""
+    shown = "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(text))
+    return shown if len(shown) <= limit else shown[: limit - 3] + "..."
+
+
 def freeze_float_arrays(obj, names) -> None:
     """Replace the named fields of a frozen dataclass by read-only float64 copies."""
     for name in names:
@@ -120,6 +126,8 @@ def parse_route_csv(text: str, source: str = "<memory>", *, max_rows: int = MAX_
         line = raw.strip()
         if not line or line.startswith(COMMENT):
             continue
+        if "\r" in line:
+            raise InputError(source, lineno, None, "bare CR line break: lines must end in LF or CRLF")
         if header_line is None:
             _check_header(line, source, lineno)
             header_line = lineno
@@ -168,7 +176,7 @@ def _check_header(line: str, source: str, lineno: int) -> None:
         return
     for pos, name in enumerate(names):
         if name not in COLUMNS:
-            raise InputError(source, lineno, name or f"column {pos + 1}",
+            raise InputError(source, lineno, printable(name) or f"column {pos + 1}",
                              f"unknown column; the header must be exactly {HEADER}")
     missing = [c for c in COLUMNS if c not in names]
     if missing:

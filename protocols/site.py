@@ -10,8 +10,8 @@ Design (pool scale, NED metres, z = depth positive down)
 The horizontal path is designed by its heading profile psi(s) against arc length s and integrated, so the
 yaw of every way-point IS the path tangent (course):
 
-1. slope, s in [0, 30] m: heading -58 deg down a gentle slope (seabed 6.45 m -> 8.5 m deep over 30 m, about
-   4 deg), then a gentle left bend to -78 deg;
+1. slope, s in [0, 30] m: heading -58 deg down a gentle slope (seabed 6.45 m -> 8.5 m deep over 30 m, 4 deg
+   on average), then a gentle left bend to -78 deg;
 2. dense deposit field, s in about [34, 80] m: two +-18 deg meanders over bumpy terrain (seeded deposit mounds
    0.3-0.8 m high) at 2 m altitude;
 3. a left turn to -120 deg, then a clockwise (heading increasing) rising spiral around the active vent whose
@@ -21,7 +21,8 @@ The active vent chimney stands at ``VENT_XY`` (north, east) = (27.7, -87.0) m: a
 mound, base depth 8.5 m; the spiral's mean centre of curvature is placed exactly there, which puts the
 release point (the first row) within 0.1 m of the local origin (0, 0), 4.3 m deep.
 Speeds (3-D, along the path) are 0.30-0.45 m/s: 0.30 at release, 0.45 down the slope, 0.35 over the field,
-0.32 -> 0.38 in the spiral. Way-points are placed more densely in curves (horizontal curvature and depth
+0.32 -> 0.38 in the spiral. The path is 111 m long and takes 307 s (614 beats of 0.5 s): longer than the
+pool test's 350 beats, because 215 points at 0.3-0.5 m/s over a real field need that. Way-points are placed more densely in curves (horizontal curvature and depth
 curvature), with seeded jitter, so their timing is irregular as a planner's would be.
 
 Everything is deterministic for a seed (numpy ``default_rng``). The shipped files in ``protocols/data/``

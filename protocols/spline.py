@@ -26,6 +26,7 @@ import numpy as np
 from scipy.linalg import solve_banded
 
 from protocols.errors import InputError
+from protocols.route import printable
 
 CHANNELS = ("x", "y", "z", "yaw")
 PP_KEYS = ("form", "order", "breaks", "coefs")
@@ -210,7 +211,7 @@ class SplineReference:
             raise InputError(source, None, None, f"pp must be an object, got {type(d).__name__}")
         for key in d:
             if key not in PP_KEYS:
-                raise InputError(source, None, str(key), f"unknown key (known: {', '.join(PP_KEYS)})")
+                raise InputError(source, None, printable(key), f"unknown key (known: {', '.join(PP_KEYS)})")
         for key in PP_KEYS:
             if key not in d:
                 raise InputError(source, None, key, "required key is missing")

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from companion.routes import load_mission, load_mission_route
 from protocols.errors import InputError
@@ -36,7 +38,7 @@ MINIMAL = '[mission]\nname = "m"\nroute = "builtin:hydrothermal"\n'
 def error_of(text: str) -> InputError:
     with pytest.raises(InputError) as e:
         parse_mission_toml(text, "m.toml")
-    assert "\n" not in str(e.value) and str(e.value).startswith("m.toml")
+    assert str(e.value).isprintable() and str(e.value).startswith("m.toml")
     return e.value
 
 
@@ -77,6 +79,11 @@ def test_required_keys(key):
     text = MINIMAL.replace(f"{key} =", "# ")
     e = error_of(text)
     assert e.field == f"mission.{key}" and "required" in e.rule
+
+
+def test_unknown_names_with_control_characters_stay_on_one_line():
+    e = error_of(MINIMAL + '"evil\\nkey" = 1\n')
+    assert e.field == "mission.evil\\nkey"
 
 
 def test_unknown_section():
@@ -196,3 +203,47 @@ def test_load_mission_file_errors(tmp_path):
     bad.write_text("[mission]\nname = 'm'\nroute = 'missing.csv'\n")
     with pytest.raises(InputError, match="missing.csv: file not found"):
         load_mission_route(load_mission(bad))
+
+
+# ---- properties ------------------------------------------------------------------------------------------
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(map(_toml_value, v)) + "]"
+    return repr(v) if not (isinstance(v, float) and v != v) else "nan"
+
+
+_keys = st.sampled_from(["name", "route", "vehicle", "beat_s", "lat", "lon", "max_depth_m", "min_altitude_m",
+                         "max_speed_mps", "method", "seed", "budget", "a_k", "position_weight",
+                         "heading_weight", "bogus"])
+_values = st.one_of(st.booleans(), st.integers(-10**6, 10**6), st.floats(allow_nan=True),
+                    st.text(st.characters(codec="utf-8", exclude_categories=["Cs", "Cc"]), max_size=8),
+                    st.lists(st.integers(0, 3), max_size=3))
+_sections = st.dictionaries(st.sampled_from(["mission", "origin", "limits", "compression", "extra"]),
+                            st.dictionaries(_keys, _values, max_size=6), max_size=5)
+
+
+@settings(max_examples=200, deadline=None)
+@given(_sections)
+def test_random_missions_parse_or_raise_a_one_line_input_error(doc):
+    text = "".join(f"[{s}]\n" + "".join(f"{k} = {_toml_value(v)}\n" for k, v in keys.items())
+                   for s, keys in doc.items())
+    try:
+        m = parse_mission_toml(text, "fuzz.toml")
+    except InputError as e:
+        assert str(e).isprintable() and str(e).startswith("fuzz.toml")
+    else:
+        assert m.name.strip() and m.route.strip() and 0 < m.beat_s <= 10
+        assert m.limits.min_altitude_m < m.limits.max_depth_m
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.text(max_size=120))
+def test_arbitrary_text_never_raises_anything_but_input_error(text):
+    try:
+        parse_mission_toml(text, "any.toml")
+    except InputError as e:
+        assert str(e).isprintable()

@@ -23,7 +23,7 @@ GOOD = "t,x,y,z,yaw\n0,0,0,1,10\n1,1,0,1.5,20\n2.5,2,1,2,30\n4,3,2,2,40\n"
 def error_of(text: str, **kw) -> InputError:
     with pytest.raises(InputError) as e:
         parse_route_csv(text, "r.csv", **kw)
-    assert "\n" not in str(e.value)
+    assert str(e.value).isprintable()
     return e.value
 
 
@@ -65,6 +65,16 @@ def test_builtin_route_round_trips():
 def test_header_must_be_exactly_the_five_columns_in_order(header, field, words):
     e = error_of(GOOD.replace("t,x,y,z,yaw", header, 1))
     assert e.line == 1 and e.field == field and words in e.rule
+
+
+def test_control_characters_in_a_column_name_are_escaped():
+    e = error_of("t,x,y,z,y\x1bw\n0,0,0,1,0\n")
+    assert e.field == "y\\x1bw" and str(e).isprintable()
+
+
+def test_bare_cr_line_breaks_are_refused():
+    e = error_of("t,x,y,z,yaw\r0,0,0,1,0\r1,1,0,1,0\r2,2,0,1,0\r3,3,0,1,0\r")
+    assert e.line == 1 and "bare CR" in e.rule
 
 
 def test_header_spaces_are_ignored():
@@ -342,7 +352,7 @@ def test_invalid_routes_always_raise_a_one_line_input_error(mutation, noise):
     try:
         parse_route_csv(text[: len(text) // 2] + noise + text[len(text) // 2:], "fuzz.csv")
     except InputError as err:
-        assert "\n" not in str(err)
+        assert str(err).isprintable()
 
 
 @settings(max_examples=200, deadline=None)
@@ -351,6 +361,6 @@ def test_arbitrary_text_never_raises_anything_but_input_error(text):
     try:
         r = parse_route_csv(text, "any.csv")
     except InputError as e:
-        assert "\n" not in str(e)
+        assert str(e).isprintable()
     else:
         assert isinstance(r, Route) and r.n >= 4 and all(map(math.isfinite, r.t))

@@ -286,4 +286,4 @@ def test_from_pp_never_raises_anything_but_input_error(junk):
     try:
         SplineReference.from_pp(junk)
     except InputError as e:
-        assert "\n" not in str(e)
+        assert str(e).isprintable()
