@@ -16,6 +16,7 @@ from companion.builtin import BUILTIN_ROUTE_NAMES, load_builtin_route
 from protocols.errors import InputError
 from protocols.mission_config import MissionConfig, parse_mission_toml
 from protocols.route import MAX_ROUTE_BYTES, MAX_ROUTE_ROWS, Route, parse_route_csv
+from protocols.site import MISSION_FILE, builtin_mission_text
 
 log = logging.getLogger(__name__)
 
@@ -78,6 +79,11 @@ def load_mission(path: str | os.PathLike) -> MissionConfig:
     if not route.is_absolute():
         route = Path(path).resolve().parent / route
     return dataclasses.replace(config, route=str(route))
+
+
+def builtin_mission() -> MissionConfig:
+    """The shipped example mission (flies the built-in route)."""
+    return parse_mission_toml(builtin_mission_text(), source=f"builtin:{MISSION_FILE}")
 
 
 def load_mission_route(config: MissionConfig) -> Route:

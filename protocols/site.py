@@ -87,6 +87,7 @@ ROUND_T, ROUND_XYZ, ROUND_YAW = 2, 3, 2   # decimals shipped: 0.01 s, 1 mm, 0.01
 
 _DATA_PACKAGE = "protocols.data"
 ROUTE_FILE = "hydrothermal_route.csv"
+MISSION_FILE = "hydrothermal_mission.toml"   # hand-written example mission flying the built-in route
 SEABED_FILE = "hydrothermal_seabed.npz"
 
 
@@ -339,6 +340,11 @@ def builtin_seabed() -> Seabed:
     """The shipped seabed (``protocols/data/hydrothermal_seabed.npz``), read via importlib.resources."""
     data = resources.files(_DATA_PACKAGE).joinpath(SEABED_FILE).read_bytes()
     return Seabed.from_npz_bytes(data, source=f"builtin:{SEABED_FILE}")
+
+
+def builtin_mission_text() -> str:
+    """The shipped example mission TOML (``protocols/data/hydrothermal_mission.toml``)."""
+    return resources.files(_DATA_PACKAGE).joinpath(MISSION_FILE).read_text(encoding="utf-8")
 
 
 def builtin_route_text() -> str:

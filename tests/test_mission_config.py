@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.routes import load_mission, load_mission_route
+from companion.routes import builtin_mission, load_mission, load_mission_route
 from protocols.errors import InputError
 from protocols.mission_config import (CompressionSettings, Limits, MissionConfig, Origin,
                                       parse_mission_toml)
@@ -191,6 +191,13 @@ def test_load_mission_keeps_builtin_and_absolute_routes(tmp_path):
     assert m.route == "builtin:hydrothermal" and load_mission_route(m).n == 215
     toml.write_text('[mission]\nname = "m"\nroute = "/abs/r.csv"\n')
     assert load_mission(toml).route == "/abs/r.csv"
+
+
+def test_the_shipped_example_mission_flies_the_builtin_route():
+    m = builtin_mission()
+    assert m.route_is_builtin and m.name == "hydrothermal-survey" and m.beat_s == 0.5
+    route = load_mission_route(m)
+    assert route.n == 215 and route.z.max() < m.limits.max_depth_m
 
 
 def test_load_mission_file_errors(tmp_path):
