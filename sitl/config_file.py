@@ -89,6 +89,10 @@ class ConfigTable:
         for i in range(start, end):
             if pattern.match(self._lines[i]):
                 return i + 1
+        sub_header = re.compile(r"^\s*\[\[?\s*" + r"\s*\.\s*".join(map(re.escape, self.path + (key,))) + r"\s*[\].]")
+        for i, text in enumerate(self._lines):       # a sub-table given by its own [path.key] header
+            if sub_header.match(text):
+                return i + 1
         return self.line_of(None)
 
     def error(self, key: str | None, rule: str) -> InputError:
