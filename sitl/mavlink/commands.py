@@ -164,7 +164,7 @@ class CommandHandler:
             return bad
         if not cmd.params[1] > 0.0:  # ArduSub: target speed must be larger than zero
             return Outcome(DENIED, REASON_OUT_OF_RANGE, "speed must be > 0")
-        return _from_result(change(self.server.now, cmd.params[1]))
+        return _from_result(change(self.server.now, int(cmd.params[0]), cmd.params[1]))
 
     def set_mission_current(self, link, cmd: Command) -> Outcome:
         bad = _need_finite(cmd, 0)

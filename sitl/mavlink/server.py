@@ -82,6 +82,7 @@ class SitlServer:
         sim.params.on_change(self._on_param_change)
         self._last_text: dict[str, float] = {}
         self._mission_seq_seen = int(sim.autopilot.mission_current)
+        self._reached_seen = getattr(sim.autopilot, "mission_last_reached", None)
         self.steps = 0
         self._stopping = False
         self._busy_s = 0.0
@@ -352,10 +353,13 @@ class SitlServer:
         self.telemetry.begin_step()
         for severity, text in self.autopilot.drain_statustext():
             self.statustext(severity, text)
+        reached = getattr(self.autopilot, "mission_last_reached", None)
+        if reached is not None and reached != self._reached_seen:
+            self._reached_seen = reached
+            if reached >= 0:
+                self.broadcast(mavlink2.MAVLink_mission_item_reached_message(int(reached)))
         seq = int(self.autopilot.mission_current)
         if seq != self._mission_seq_seen:
-            if seq > self._mission_seq_seen:
-                self.broadcast(mavlink2.MAVLink_mission_item_reached_message(self._mission_seq_seen))
             self._mission_seq_seen = seq
             self.broadcast(self.telemetry.build("MISSION_CURRENT"))
         for link in self.links:

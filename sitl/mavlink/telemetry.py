@@ -33,6 +33,8 @@ SENSORS_PRESENT = (
     | mavlink2.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mavlink2.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
     | mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink2.MAV_SYS_STATUS_AHRS
 )
+# ArduPilot reports the geofence healthy (health bit only) unless it is breached; we have no fence checks
+SENSORS_HEALTHY = SENSORS_PRESENT | mavlink2.MAV_SYS_STATUS_GEOFENCE
 # AUTOPILOT_VERSION capabilities as ArduSub reports them (GCS_MAVLINK_Sub::capabilities + common ones)
 CAPABILITIES = (
     mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -142,7 +144,7 @@ class TelemetryBuilder:
     def sys_status(self):
         load, errors = self.stats() if self.stats else (0, 0)
         return mavlink2.MAVLink_sys_status_message(
-            SENSORS_PRESENT, SENSORS_PRESENT, SENSORS_PRESENT, _clamp_int(load, 0, 1000),
+            SENSORS_PRESENT, SENSORS_PRESENT, SENSORS_HEALTHY, _clamp_int(load, 0, 1000),
             65535, -1, -1,  # no battery model: voltage/current/remaining "not sent" per the spec
             0, _clamp_int(errors, 0, 65535), 0, 0, 0, 0)
 

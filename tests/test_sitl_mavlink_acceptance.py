@@ -1,0 +1,264 @@
+"""Acceptance: the SITL, run as ``python -m sitl``, driven by MAVLink tools nobody here wrote:
+pymavlink's mavutil, MAVProxy and MAVSDK (4.x native binding)."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+from pymavlink import mavutil
+
+from tests.conftest import free_port
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+BIN = os.path.dirname(sys.executable)
+GUIDED_POSITION_MASK = 0b0000_1101_1111_1000  # x, y, z used; velocity, acceleration, yaw, yaw rate ignored
+
+
+def _wait_port(port: int, proc: subprocess.Popen, timeout: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise AssertionError(f"SITL exited early rc={proc.returncode}: {proc.stderr.read()[-2000:]}")
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return
+        except OSError:
+            time.sleep(0.1)
+    raise AssertionError(f"SITL did not listen on {port} within {timeout} s")
+
+
+@pytest.fixture
+def start_sitl():
+    """Start ``python -m sitl ARGS`` (TCP listener on a free port); always stopped in the finaliser."""
+    procs = []
+
+    def start(*args: str, port: int | None = None, offset: int = 0) -> int:
+        """Returns the port the SITL listens on (``port`` + ``offset`` for --instance runs)."""
+        port = port or free_port()
+        cmd = [sys.executable, "-m", "sitl", "--listen", f"tcp:127.0.0.1:{port}", "--log-level", "WARNING", *args]
+        proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        procs.append(proc)
+        _wait_port(port + offset, proc)
+        return port + offset
+
+    yield start
+    for proc in procs:
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
+def _connect(port: int, sysid: int = 255):
+    m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=sysid, source_component=190)
+    m.wait_heartbeat(timeout=15)
+    return m
+
+
+def _recv(m, kind: str, timeout: float = 5.0, cond=lambda msg: True, beat: bool = True):
+    """Next ``kind`` message satisfying ``cond``, heartbeating as a GCS meanwhile (GCS failsafe is 5 s)."""
+    deadline = time.monotonic() + timeout
+    next_beat = 0.0
+    while time.monotonic() < deadline:
+        if beat and time.monotonic() >= next_beat:
+            m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            next_beat = time.monotonic() + 0.2
+        msg = m.recv_match(type=kind, blocking=True, timeout=0.1)
+        if msg is not None and cond(msg):
+            return msg
+    raise AssertionError(f"no {kind} within {timeout} s")
+
+
+def _ack(m, command: int, timeout: float = 5.0):
+    return _recv(m, "COMMAND_ACK", timeout, lambda a: a.command == command)
+
+
+def _upload_mission(m, waypoints) -> None:
+    """Upload MISSION_ITEM_INT waypoints (lat, lon, alt) with the MAVLink mission protocol."""
+    m.mav.mission_count_send(m.target_system, m.target_component, len(waypoints), 0)
+    for _ in waypoints:
+        req = _recv(m, "MISSION_REQUEST_INT")
+        lat, lon, alt = waypoints[req.seq]
+        m.mav.mission_item_int_send(m.target_system, m.target_component, req.seq,
+                                    mavutil.mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                    mavutil.mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 2.0, 0, 0,
+                                    int(lat * 1e7), int(lon * 1e7), alt, 0)
+    ack = _recv(m, "MISSION_ACK")
+    assert ack.type == mavutil.mavlink.MAV_MISSION_ACCEPTED, ack
+
+
+def test_pymavlink_modes_arm_guided_setpoints(start_sitl):
+    port = start_sitl("--speed", "5")
+    m = _connect(port)
+    try:
+        hb = m.messages["HEARTBEAT"]
+        assert (hb.type, hb.autopilot) == (12, 3) and m.target_system == 1
+        mapping = m.mode_mapping()
+        assert mapping["GUIDED"] == 4 and mapping["MANUAL"] == 19 and mapping["ALT_HOLD"] == 2
+        m.arducopter_arm()
+        assert _ack(m, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM).result == 0
+        m.set_mode("GUIDED")
+        assert _ack(m, mavutil.mavlink.MAV_CMD_DO_SET_MODE).result == 0
+        hb = _recv(m, "HEARTBEAT", cond=lambda h: h.custom_mode == 4)
+        assert hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        assert hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        start = _recv(m, "LOCAL_POSITION_NED")
+        target = (start.x + 60.0, start.y, max(start.z, 3.0))
+        deadline = time.monotonic() + 10.0  # 50 s of SITL time at x5
+        best = start.x
+        while time.monotonic() < deadline:
+            m.mav.set_position_target_local_ned_send(0, 1, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED,
+                                                     GUIDED_POSITION_MASK, *target, 0, 0, 0, 0, 0, 0, 0, 0)
+            pos = _recv(m, "LOCAL_POSITION_NED", 1.0)
+            best = max(best, pos.x)
+            if best - start.x > 25.0:
+                break
+        assert best - start.x > 25.0, f"vehicle moved only {best - start.x:.1f} m towards the target"
+        ptl = _recv(m, "POSITION_TARGET_LOCAL_NED")
+        assert ptl.x == pytest.approx(target[0], abs=0.5)
+        gpi = _recv(m, "GLOBAL_POSITION_INT")
+        assert gpi.relative_alt <= 0 and gpi.time_boot_ms > 0
+    finally:
+        m.close()
+
+
+def test_two_clients_tcp_listener_and_udp_out_with_instance_offset(start_sitl):
+    base, udp_port = free_port(), free_port(socket.SOCK_DGRAM) - 10
+    udp = mavutil.mavlink_connection(f"udpin:127.0.0.1:{udp_port + 10}", source_system=254)
+    try:
+        port = start_sitl("--sysid", "7", "--instance", "1", "--out", f"udp:127.0.0.1:{udp_port}", "--speed", "2",
+                          port=base, offset=10)
+        a, b = _connect(port, sysid=250), _connect(port, sysid=251)
+        assert a.target_system == 8 and b.target_system == 8  # sysid 7 + instance 1
+        hb = udp.wait_heartbeat(timeout=10)
+        assert hb is not None and udp.target_system == 8
+        # both TCP clients get their own answers
+        for m in (a, b):
+            m.mav.param_request_read_send(8, 1, b"FS_GCS_TIMEOUT", -1)
+        for m in (a, b):
+            pv = _recv(m, "PARAM_VALUE", cond=lambda p: p.param_id == "FS_GCS_TIMEOUT")
+            assert pv.param_count > 10
+        a.close()
+        b.close()
+    finally:
+        udp.close()
+
+
+def test_mavproxy_connects_fetches_params_and_lists_mission(start_sitl, tmp_path):
+    port = start_sitl("--speed", "1")
+    m = _connect(port)
+    home = m.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=5)
+    lat, lon = home.lat / 1e7, home.lon / 1e7
+    _upload_mission(m, [(lat + 0.0005, lon, -5.0), (lat + 0.0005, lon + 0.0005, -8.0), (lat, lon, -3.0)])
+    m.close()
+    cmd = [os.path.join(BIN, "mavproxy.py"), "--master", f"tcp:127.0.0.1:{port}", "--non-interactive",
+           "--source-system", "253", "--cmd", "wp list"]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            stdin=subprocess.DEVNULL)
+    lines = []
+    try:
+        deadline = time.monotonic() + 40
+        os.set_blocking(proc.stdout.fileno(), False)
+        got_params = got_wps = False
+        while time.monotonic() < deadline and not (got_params and got_wps):
+            chunk = proc.stdout.readline()
+            if not chunk:
+                time.sleep(0.05)
+                continue
+            lines.append(chunk.rstrip())
+            got_params |= "Received" in chunk and "parameters" in chunk
+            got_wps |= chunk.startswith("Saved 3 waypoints") or "Requesting 3 waypoints" in chunk
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    out = "\n".join(lines)
+    assert "Detected vehicle 1:1" in out, out
+    assert got_params, out
+    assert got_wps, out
+
+
+MAVSDK_CLIENT = textwrap.dedent("""
+    import json, sys, time
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.action import Action
+    from mavsdk.plugins.mission_raw import MissionRaw
+    from mavsdk.plugins.telemetry import Telemetry
+
+    port = int(sys.argv[1])
+    mav = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    mav.add_any_connection(f"tcpout://127.0.0.1:{port}")
+    system = mav.first_autopilot(15.0)
+    assert system is not None, "no autopilot discovered"
+    telemetry, action, mission = Telemetry(system), Action(system), MissionRaw(system)
+    deadline = time.monotonic() + 10
+    pos = telemetry.position()
+    while pos.latitude_deg != pos.latitude_deg or pos.latitude_deg == 0.0:   # NaN until the first fix
+        assert time.monotonic() < deadline, "no position"
+        time.sleep(0.1)
+        pos = telemetry.position()
+    att = telemetry.attitude_euler()
+    armed_before = telemetry.armed()
+    action.arm()
+    deadline = time.monotonic() + 5
+    while not telemetry.armed() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    armed_after = telemetry.armed()
+    items = mission.download_mission()
+    print(json.dumps({"lat": pos.latitude_deg, "lon": pos.longitude_deg, "rel_alt": pos.relative_altitude_m,
+                      "yaw": att.yaw_deg, "armed_before": armed_before, "armed_after": armed_after,
+                      "items": [[i.seq, i.command, i.x, i.y, i.z] for i in items]}))
+    sys.stdout.flush()
+""")
+
+
+def test_mavsdk_telemetry_arm_and_mission_download(start_sitl):
+    port = start_sitl("--speed", "1")
+    m = _connect(port)
+    home = m.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=5)
+    lat, lon = home.lat / 1e7, home.lon / 1e7
+    _upload_mission(m, [(lat + 0.001, lon, -6.0), (lat, lon + 0.001, -4.0)])
+    m.close()
+    proc = subprocess.run([sys.executable, "-c", MAVSDK_CLIENT, str(port)], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["lat"] == pytest.approx(lat, abs=1e-4) and result["lon"] == pytest.approx(lon, abs=1e-4)
+    assert result["rel_alt"] <= 0.5
+    assert -180.0 <= result["yaw"] <= 360.0
+    assert result["armed_before"] is False and result["armed_after"] is True
+    assert [it[:2] for it in result["items"]] == [[0, 16], [1, 16]]
+    assert result["items"][0][2] == int((lat + 0.001) * 1e7) and result["items"][1][4] == pytest.approx(-4.0)
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["--listen", "bogus:1"], "--listen"),
+    (["--speed", "fast"], "--speed"),
+    (["--link-outage", "5"], "--link-outage"),
+    (["--link-loss", "150"], "--link-loss"),
+    (["--signing-key-file", "/nonexistent/key"], "/nonexistent/key"),
+])
+def test_cli_mistakes_get_one_line_and_exit_2(args, expected):
+    proc = subprocess.run([sys.executable, "-m", "sitl", "--listen", f"tcp:127.0.0.1:{free_port()}", *args],
+                          cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    err = [ln for ln in proc.stderr.splitlines() if ln.startswith("ventnav-sitl:")]
+    assert len(err) == 1 and expected in err[0] and "Traceback" not in proc.stderr
+
+
+def test_cli_busy_port_is_a_one_line_error(start_sitl):
+    port = start_sitl("--speed", "1")
+    proc = subprocess.run([sys.executable, "-m", "sitl", "--listen", f"tcp:127.0.0.1:{port}"], cwd=REPO,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "cannot open endpoint" in proc.stderr and "Traceback" not in proc.stderr
