@@ -24,6 +24,8 @@ Speeds (3-D, along the path) are 0.30-0.45 m/s: 0.30 at release, 0.45 down the s
 0.32 -> 0.38 in the spiral. The path is 111 m long and takes 307 s (614 beats of 0.5 s): longer than the
 pool test's 350 beats, because 215 points at 0.3-0.5 m/s over a real field need that. Way-points are placed more densely in curves (horizontal curvature and depth
 curvature), with seeded jitter, so their timing is irregular as a planner's would be.
+The route compresses like the paper's: plain greedy knot removal under eq. (33) (a_k = 5e-4) reaches
+Phi = 0.079 at K = 132 (paper Table 2, iSMA: K = 114, Phi = 0.0818; all 215 points: Phi = 0.1075).
 
 Everything is deterministic for a seed (numpy ``default_rng``). The shipped files in ``protocols/data/``
 are these functions' output; ``python -m companion.builtin --write protocols/data`` regenerates them and a
@@ -83,7 +85,9 @@ WAYPOINT_JITTER = 0.3               # fraction of the local spacing
 GRID_STEP_M = 0.5
 GRID_MARGIN_M = 12.0
 PLAN_STEP_M = 0.01                  # arc-length step of the fine design path
-ROUND_T, ROUND_XYZ, ROUND_YAW = 2, 3, 2   # decimals shipped: 0.01 s, 1 mm, 0.01 deg
+# decimals shipped: route 0.1 ms, 0.01 mm, 1e-4 deg -- far below eq. (33)'s a_k, so rounding noise does not
+# decide which points are worth keeping (at 0.01 s / 1 mm the route would barely compress); seabed 1 mm
+ROUND_T, ROUND_XYZ, ROUND_YAW, ROUND_SEABED = 4, 5, 4, 3
 
 _DATA_PACKAGE = "protocols.data"
 ROUTE_FILE = "hydrothermal_route.csv"
@@ -281,7 +285,7 @@ def hydrothermal_seabed(seed: int = SITE_SEED) -> Seabed:
     r2 = (X - VENT_XY[0]) ** 2 + (Y - VENT_XY[1]) ** 2
     for height, sd in (VENT_CHIMNEY, VENT_MOUND):
         depth -= height * np.exp(-r2 / (2 * sd * sd))
-    return Seabed(x=gx, y=gy, depth=np.round(depth, ROUND_XYZ), source=f"hydrothermal_seabed(seed={seed})")
+    return Seabed(x=gx, y=gy, depth=np.round(depth, ROUND_SEABED), source=f"hydrothermal_seabed(seed={seed})")
 
 
 # ---- route generation -------------------------------------------------------------------------------------
