@@ -16,15 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from protocols.route import BUILTIN_ROUTE_NAMES, Route, parse_route_csv
+from protocols.route import Route, parse_route_csv
 from protocols.site import (ROUTE_FILE, SEABED_FILE, SITE_SEED, VENT_XY, Seabed, builtin_route_text,
                             builtin_seabed, hydrothermal_route, hydrothermal_seabed)
 
 log = logging.getLogger(__name__)
-
-__all__ = ["BUILTIN_ROUTE_NAMES", "generate", "load_builtin_route", "load_builtin_seabed", "plot_site",
-           "shipped_matches_generator", "write_site"]
-
 
 def load_builtin_route() -> Route:
     """The shipped 215-point hydrothermal route."""

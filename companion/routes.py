@@ -12,10 +12,10 @@ import logging
 import os
 from pathlib import Path
 
-from companion.builtin import BUILTIN_ROUTE_NAMES, load_builtin_route
+from companion.builtin import load_builtin_route
 from protocols.errors import InputError
 from protocols.mission_config import MissionConfig, parse_mission_toml
-from protocols.route import MAX_ROUTE_BYTES, MAX_ROUTE_ROWS, Route, parse_route_csv
+from protocols.route import BUILTIN_ROUTE_NAMES, MAX_ROUTE_BYTES, MAX_ROUTE_ROWS, Route, parse_route_csv
 from protocols.site import MISSION_FILE, builtin_mission_text
 
 log = logging.getLogger(__name__)
