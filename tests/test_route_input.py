@@ -217,6 +217,17 @@ def test_route_from_arrays_validates_like_csv():
         route_from_arrays(["a", "b", "c", "d"], [0] * 4, [0] * 4, [1] * 4, [0] * 4)
     with pytest.raises(InputError, match="2 points"):
         route_from_arrays([0, 1], [0] * 2, [0] * 2, [1] * 2, [0] * 2)
+    n = MAX_ROUTE_ROWS + 1
+    with pytest.raises(InputError, match="too many rows: 100001 > 100000"):
+        route_from_arrays(np.arange(n), np.zeros(n), np.zeros(n), np.ones(n), np.zeros(n))
+    with pytest.raises(InputError, match="field 'z': row 2: -1.0 is outside"):
+        route_from_arrays([0, 1, 2, 3], [0] * 4, [0] * 4, [1, -1, 1, 1], [0] * 4)
+
+
+def test_route_arrays_are_read_only():
+    r = parse_route_csv(GOOD)
+    with pytest.raises(ValueError):
+        r.x[0] = 5.0
 
 
 def test_route_subset():
