@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
 from pathlib import Path
 from typing import Any
 
 from protocols.errors import InputError
+from protocols.mission_config import parse_toml_document
 
 _REQUIRED = object()
 
@@ -31,15 +31,8 @@ def read_toml(path: str | Path) -> "ConfigTable":
 
 
 def parse_toml_text(text: str, source: str) -> "ConfigTable":
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        message = str(exc)
-        match = re.search(r"\(at line (\d+), column \d+\)", message)
-        line = int(match.group(1)) if match else None
-        rule = re.sub(r"\s*\(at line \d+, column \d+\)", "", message) or "invalid TOML"
-        raise InputError(source, line, None, f"invalid TOML: {rule}") from None
-    return ConfigTable(data, source, text.splitlines(), ())
+    """Syntax errors come back as one InputError line with their line (protocols' one TOML path)."""
+    return ConfigTable(parse_toml_document(text, source), source, text.splitlines(), ())
 
 
 class ConfigTable:

@@ -14,7 +14,8 @@ the actuator at t, t + dt/2 and t + dt. Faults: a failed propeller spins down to
 told; a jammed fin holds its angle; a leak raises the sensors' leak flag and, with a rate, adds weight.
 
 ``psi`` in ``eta`` is continuous (not wrapped); the sensors report yaw wrapped to [-pi, pi).
-``crashed`` means the hull touches the seabed (altitude of the centre below half the diameter); the
+``crashed`` means the hull touches the seabed (altitude of the centre below half the diameter); it cannot
+sink through it (an inelastic contact keeps it on the bottom, sliding, until it lifts off). The
 surface is not a crash (SURFACE mode ends there): ``surfaced`` means the hull breaks the surface, where
 buoyancy fades with the submerged fraction.
 """
@@ -29,7 +30,7 @@ import numpy as np
 
 from sitl.environment import Environment
 from sitl.sensors import SensorConfig, SensorReadings, Sensors
-from sitl.vehicle import VehicleModel, VehicleParams, load_vehicle, rk4_step
+from sitl.vehicle import VehicleModel, VehicleParams, load_vehicle, rk4_step, rotation_body_to_ned
 
 log = logging.getLogger(__name__)
 
@@ -130,6 +131,7 @@ class Plant:
         self._next_fault = 0
         self._act = np.zeros(3)
         self._leaked_kg = 0.0
+        self._on_seabed = False
         self.environment.reset(self.seed)
         self.sensors.reset(self.seed)
         self._water = self.environment.water_velocity_tuple(eta[0], eta[1], eta[2], 0.0)
@@ -189,7 +191,7 @@ class Plant:
 
     @property
     def crashed(self) -> bool:
-        return self.altitude_m < 0.5 * self.vehicle.diameter_m
+        return self.altitude_m < 0.5 * self.vehicle.diameter_m + 1e-6
 
     @property
     def surfaced(self) -> bool:
@@ -250,6 +252,26 @@ class Plant:
                            water[0], water[1], water[2], W, dt, self._constants)
         self._steps += 1
         self.t = self._steps * dt
+        if self.environment.seabed is not None:
+            self._seabed_contact()
+
+    def _seabed_contact(self) -> None:
+        """The hull rests on the seabed: no sinking through it (inelastic, the hull may slide along it)."""
+        s = self._s.tolist()
+        floor = self.environment.depth_of_seabed(s[0], s[1]) - 0.5 * self.vehicle.diameter_m
+        if s[2] <= floor:
+            self._on_seabed = False
+            return
+        if not self._on_seabed:
+            log.warning("t=%.2f s: hull hit the seabed at (%.1f, %.1f) depth %.2f m", self.t, s[0], s[1], floor)
+            self._on_seabed = True
+        R = rotation_body_to_ned(s[3], s[4], s[5])
+        v_ned = R @ np.array(self._over_ground(s)[0:3])
+        v_ned[2] = min(v_ned[2], 0.0)
+        rel = R.T @ (v_ned - np.asarray(self._water))
+        s[2] = floor
+        s[6:9] = rel.tolist()
+        self._s = np.array(s)
 
     def run(self, command: ActuatorCommand, seconds: float) -> None:
         """Hold ``command`` for ``seconds`` (rounded to whole steps)."""

@@ -135,7 +135,7 @@ BAD = [  # (replace this, with that, expected field, words in the rule)
     ("[sensors.dvl]", "[sensors.sonar]", "sensors.sonar", "unknown key"),
     ("z_m = 3.0", "z_m = -3.0", "initial.z_m", ">= 0"),
     ("speed_m_s = 0.2", "speed_m_s = 0.2\ntilt_deg = 95.0", "plume.tilt_deg", "<= 60"),
-    ("name = \"custom\"", "name = \"custom", None, "invalid TOML"),
+    ("name = \"custom\"", "name = \"custom", None, "TOML syntax error"),
 ]
 
 

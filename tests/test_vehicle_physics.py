@@ -348,6 +348,10 @@ def test_altitude_crash_and_surface(remus):
     plant.eta = [0, 0, 9.95, 0, 0, 0]
     assert plant.crashed
     assert Plant(remus, Environment(), eta0=at_depth()).altitude_m == math.inf
+    heavy = Plant(with_changes(remus, buoyancy_kg=remus.mass_kg - 1.0), env, eta0=[0, 0, 9.0, 0, 0, 0])
+    heavy.run(ActuatorCommand(), 30.0)                                      # sinks onto the bottom and stays
+    assert heavy.crashed and heavy.eta[2] == pytest.approx(10.0 - remus.diameter_m / 2)
+    assert abs(heavy.nu[2]) < 1e-9
     light = with_changes(remus, buoyancy_kg=remus.mass_kg + 0.5)
     floater = Plant(light, Environment(), eta0=at_depth(2.0))
     floater.run(ActuatorCommand(), 60.0)
@@ -390,7 +394,7 @@ def test_vehicle_file_errors_are_one_line(tmp_path, remus):
         "mass_kg = 31.9": ("mass_kg = -1", "rigid_body.mass_kg", "> 0"),
         "max_deg = 15.0                  # deltaMax_r": ("max_deg = \"big\"", "rudder.max_deg", "number"),
         "[propeller]": ("[propeller]\nblades = 3", "propeller.blades", "unknown key"),
-        "name = \"remus100\"": ("name = ", None, "invalid TOML"),
+        "name = \"remus100\"": ("name = ", None, "TOML syntax error"),
     }
     for old, (new, field, rule) in cases.items():
         bad = tmp_path / "bad.toml"
