@@ -75,7 +75,7 @@ class SitlServer:
         self.params = ParamService(sim.params, self, save_path=params_file)
         self.missions = MissionService(self, self._commit_mission, sysid)
         self.commands = CommandHandler(self)
-        self.fault_seed = int(getattr(sim, "seed", 0) if fault_seed is None else fault_seed)
+        self.fault_seed = int(getattr(getattr(sim, "plant", None), "seed", 0) if fault_seed is None else fault_seed)
         self._cli_outages = tuple(link_outages)
         self._define_fault_params()
         self.fault_config = LinkFaultConfig.from_params(sim.params, self._cli_outages)

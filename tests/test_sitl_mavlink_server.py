@@ -1,0 +1,428 @@
+"""In-process tests of the SITL MAVLink server around the real Simulator: services, signing, bad input,
+link-fault parameters, determinism of the lockstep mode, and the serial transport."""
+
+from __future__ import annotations
+
+import math
+import os
+import pty
+import selectors
+import time
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from sitl.clock import SimClock
+from sitl.mavlink import commands as cmds
+from sitl.mavlink.endpoint import EndpointSpec
+from sitl.mavlink.server import SitlServer
+from sitl.mavlink.signing import signing_timestamp_now
+from sitl.simulator import Simulator
+
+GCS = 255
+
+
+class Client:
+    """A MAVLink peer attached to the server without sockets; it steps the SITL itself (lockstep)."""
+
+    def __init__(self, server: SitlServer, sysid: int = GCS, key: bytes | None = None):
+        self.server = server
+        self.frames: list[bytes] = []
+        self.inbox: list = []
+        self.link = server.attach_link(f"test-{sysid}", self.frames.append)
+        self.enc = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=190)
+        self.dec = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=190)
+        self.dec.robust_parsing = True
+        if key is not None:
+            self.sign_with(key)
+
+    def sign_with(self, key: bytes | None) -> None:
+        self.enc.signing.secret_key = key
+        self.enc.signing.sign_outgoing = key is not None
+        self.enc.signing.timestamp = signing_timestamp_now()
+        self.enc.signing.link_id = 7
+
+    def send(self, msg) -> None:
+        self.server.deliver(self.link, bytes(msg.pack(self.enc)))
+
+    def raw(self, data: bytes) -> None:
+        self.server.deliver(self.link, data)
+
+    def drain(self, kind: str | None = None) -> list:
+        """Messages received so far of ``kind`` (all when None); other kinds stay in the inbox."""
+        for f in self.frames:
+            self.inbox.extend(m for m in (self.dec.parse_buffer(f) or []) if m.get_type() != "BAD_DATA")
+        self.frames.clear()
+        taken = [m for m in self.inbox if kind is None or m.get_type() == kind]
+        self.inbox = [m for m in self.inbox if not (kind is None or m.get_type() == kind)]
+        return taken
+
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            self.server.step_once()
+            self.server.service()
+
+    def heartbeat(self) -> None:
+        self.send(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+
+    def command(self, command: int, *params: float) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.send(mavlink2.MAVLink_command_long_message(1, 1, command, 0, *p))
+
+    def ack(self, command: int):
+        acks = [a for a in self.drain("COMMAND_ACK") if a.command == command]
+        assert len(acks) == 1, f"expected one ACK for {command}, got {len(acks)}"
+        return acks[0]
+
+
+def make_server(seed: int = 0, **kw) -> SitlServer:
+    sim = Simulator("default", seed=seed)
+    return SitlServer(sim, clock=SimClock(dt=sim.dt, speed="max"), fault_seed=seed, **kw)
+
+
+@pytest.fixture
+def server():
+    srv = make_server()
+    yield srv
+    srv.close()
+
+
+# --- commands ------------------------------------------------------------------------------------------
+def test_arm_mode_and_unknown_commands_are_acknowledged(server):
+    c = Client(server)
+    c.heartbeat()
+    c.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert c.ack(400).result == mavlink2.MAV_RESULT_ACCEPTED and server.autopilot.armed
+    c.command(mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4)
+    assert c.ack(176).result == 0 and int(server.autopilot.mode) == 4
+    c.send(mavlink2.MAVLink_set_mode_message(1, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 2))
+    assert c.ack(mavlink2.MAVLINK_MSG_ID_SET_MODE).result == 0 and int(server.autopilot.mode) == 2
+    c.send(mavlink2.MAVLink_set_mode_message(1, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 77))
+    ack = c.ack(mavlink2.MAVLINK_MSG_ID_SET_MODE)
+    assert ack.result == mavlink2.MAV_RESULT_DENIED and ack.result_param2 == cmds.REASON_OUT_OF_RANGE
+    c.command(31337)
+    assert c.ack(31337).result == mavlink2.MAV_RESULT_UNSUPPORTED
+    c.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, cmds.ARM_FORCE_MAGIC)
+    assert c.ack(400).result == 0 and not server.autopilot.armed
+
+
+def test_nan_and_out_of_range_commands_are_nacked_with_reason(server):
+    c = Client(server)
+    c.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, float("nan"))
+    ack = c.ack(400)
+    assert ack.result == mavlink2.MAV_RESULT_DENIED and ack.result_param2 == cmds.REASON_NOT_FINITE
+    c.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 3)
+    assert c.ack(400).result_param2 == cmds.REASON_OUT_OF_RANGE
+    c.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE, float("inf"))
+    assert c.ack(511).result == mavlink2.MAV_RESULT_DENIED
+    c.step()
+    texts = [t.text for t in c.drain("STATUSTEXT")]
+    assert any("param1 is not finite" in t for t in texts) and not server.autopilot.armed
+
+
+def test_request_message_intervals_home_and_capabilities(server):
+    c = Client(server)
+    c.command(mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert c.ack(512).result == 0
+    msgs = c.drain()
+    ver = [m for m in msgs if m.get_type() == "AUTOPILOT_VERSION"][0]
+    for cap in ("MAVLINK2", "MISSION_INT", "PARAM_FLOAT", "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_INT"):
+        assert ver.capabilities & getattr(mavlink2, f"MAV_PROTOCOL_CAPABILITY_{cap}")
+    c.command(mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAVLINK_MSG_ID_HOME_POSITION)
+    home = c.drain("HOME_POSITION")[0]
+    assert c.ack(512).result == 0
+    assert home.latitude == round(server.sim.home[0] * 1e7)
+    c.command(mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT)  # not on a sub
+    assert c.ack(512).result_param2 == cmds.REASON_NO_MESSAGE
+    c.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE, 20_000)
+    assert c.ack(511).result == 0
+    c.command(mavlink2.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE)
+    assert c.drain("MESSAGE_INTERVAL")[0].interval_us == 20_000
+    c.send(mavlink2.MAVLink_request_data_stream_message(1, 1, mavlink2.MAV_DATA_STREAM_EXTRA2, 0, 0))
+    c.step(50)  # 1 s of SITL time
+    kinds = [m.get_type() for m in c.drain()]
+    assert kinds.count("ATTITUDE") == 50 and "VFR_HUD" not in kinds and kinds.count("HEARTBEAT") == 1
+
+
+def test_timestamps_are_sitl_time(server):
+    c = Client(server)
+    c.step(100)  # 2 s
+    c.send(mavlink2.MAVLink_timesync_message(0, 123456))
+    ts = c.drain("TIMESYNC")[-1]
+    assert ts.ts1 == 123456 and ts.tc1 == round(server.now * 1e9)
+    c.send(mavlink2.MAVLink_ping_message(999, 5, 0, 0))
+    ping = c.drain("PING")[-1]
+    assert (ping.seq, ping.target_system, ping.time_usec) == (5, GCS, 999)
+    c.step(150)  # lockstep: SYSTEM_TIME is the fixed epoch plus SITL time
+    st = c.drain("SYSTEM_TIME")[-1]
+    assert st.time_unix_usec == round((server.clock.unix_epoch_s + st.time_boot_ms / 1000) * 1e6)
+    att = c.drain("ATTITUDE")
+    assert not att or att[-1].time_boot_ms <= server.sim.time_boot_ms
+
+
+# --- setpoints and manual control ----------------------------------------------------------------------
+def test_guided_setpoints_reach_the_autopilot_and_bad_ones_are_rejected(server):
+    c = Client(server)
+    c.heartbeat()
+    c.command(400, 1)
+    c.command(176, 1, 4)
+    x0 = server.sim.sensors.nav_x
+    good = mavlink2.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 0b110111111000, x0 + 50, 0, 5,
+                                                                    0, 0, 0, 0, 0, 0, 0, 0)
+    nan_used = mavlink2.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 0b110111111000, float("nan"),
+                                                                        0, 5, 0, 0, 0, 0, 0, 0, 0, 0)
+    nan_ignored = mavlink2.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 0b110111111000, x0 + 50, 0,
+                                                                           5, float("nan"), 0, 0, 0, 0, 0,
+                                                                           float("nan"), 0)
+    c.send(nan_used)
+    assert server.autopilot.status().position_target is None
+    c.step()
+    assert server.autopilot.status().position_target is None
+    c.send(nan_ignored)
+    c.step()
+    assert server.autopilot.status().position_target is not None
+    for k in range(1000):  # 20 s
+        if k % 25 == 0:
+            c.send(good)
+            c.heartbeat()
+        c.step()
+    assert server.sim.sensors.nav_x - x0 > 10.0
+    c.send(mavlink2.MAVLink_set_attitude_target_message(0, 1, 1, 0, [2.0, 0, 0, 0], 0, 0, 0, 0.5))
+    c.send(mavlink2.MAVLink_manual_control_message(1, 5000, 0, 500, 0, 0))
+    c.send(mavlink2.MAVLink_set_position_target_global_int_message(0, 1, 1, 6, 0b110111111000, 95 * 10**7, 0,
+                                                                     -5, 0, 0, 0, 0, 0, 0, 0, 0))
+    c.step()
+    texts = " | ".join(t.text for t in c.drain("STATUSTEXT"))
+    for expected in ("x is not finite", "not a unit quaternion", "x=5000 outside", "lat_int"):
+        assert expected in texts, texts
+    assert server.rejections >= 4
+
+
+def test_messages_for_another_system_are_ignored(server):
+    c = Client(server)
+    c.send(mavlink2.MAVLink_command_long_message(42, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+    assert not c.drain("COMMAND_ACK") and not server.autopilot.armed and c.link.stats.not_for_us == 1
+
+
+# --- parameters ----------------------------------------------------------------------------------------
+def test_param_list_read_set_and_save(tmp_path):
+    path = tmp_path / "sitl.parm"
+    srv = make_server(params_file=str(path))
+    try:
+        c = Client(srv)
+        store = srv.sim.params
+        c.send(mavlink2.MAVLink_param_request_list_message(1, 1))
+        for _ in range(10):
+            c.step()
+        values = c.drain("PARAM_VALUE")
+        assert len(values) == len(store) and [v.param_index for v in values] == list(range(len(store)))
+        assert {v.param_count for v in values} == {len(store)} and "SIM_LINK_LOSS" in store
+        by_name = {v.param_id: v for v in values}
+        integer = [n for n in store.names() if store.definition(n).integer]
+        assert integer and by_name[integer[0]].param_type == mavlink2.MAV_PARAM_TYPE_INT32
+        real = [n for n in store.names() if not store.definition(n).integer][0]
+        assert by_name[real].param_type == mavlink2.MAV_PARAM_TYPE_REAL32
+        c.send(mavlink2.MAVLink_param_request_read_message(1, 1, b"", 3))
+        assert c.drain("PARAM_VALUE")[0].param_id == store.names()[3]
+        d = store.definition("FS_GCS_TIMEOUT")
+        new = min(d.max, d.default + 1.0)
+        c.send(mavlink2.MAVLink_param_set_message(1, 1, b"FS_GCS_TIMEOUT", new, 9))
+        pv = c.drain("PARAM_VALUE")[0]
+        assert pv.param_value == pytest.approx(new) and store.get("FS_GCS_TIMEOUT") == pytest.approx(new)
+        assert "FS_GCS_TIMEOUT" in path.read_text()
+        for bad in (float("nan"), d.max + 1000.0):
+            c.send(mavlink2.MAVLink_param_set_message(1, 1, b"FS_GCS_TIMEOUT", bad, 9))
+            assert c.drain("PARAM_VALUE")[0].param_value == pytest.approx(new)  # unchanged
+        c.send(mavlink2.MAVLink_param_set_message(1, 1, b"NO_SUCH_PARAM", 1.0, 9))
+        c.send(mavlink2.MAVLink_param_request_read_message(1, 1, b"", 10_000))
+        c.step()
+        texts = " | ".join(t.text for t in c.drain("STATUSTEXT"))
+        assert "not finite" in texts and "NO_SUCH_PARAM" in texts and "out of range" in texts
+    finally:
+        srv.close()
+
+
+def test_link_fault_params_apply_live(server):
+    c = Client(server)
+    c.send(mavlink2.MAVLink_param_set_message(1, 1, b"SIM_LINK_LOSS", 100.0, 9))
+    c.drain()
+    c.step(100)
+    assert c.drain() == [] and c.link.fault_stats()[0].lost > 0  # everything lost both ways
+    c.command(400, 1)
+    assert not server.autopilot.armed
+    server.sim.params.set("SIM_LINK_LOSS", 0.0)
+    server.sim.params.set("SIM_LINK_DELAY", 200.0)
+    c.step(5)
+    assert c.drain() == []  # held back by the 200 ms delay
+    c.step(10)
+    assert c.drain()
+
+
+# --- missions through the server -----------------------------------------------------------------------
+def test_mission_upload_goes_to_the_autopilot_and_set_current(server):
+    c = Client(server)
+    lat, lon, _ = server.sim.home
+    c.send(mavlink2.MAVLink_mission_count_message(1, 1, 3, 0))
+    for seq in range(3):
+        req = c.drain("MISSION_REQUEST_INT")[-1]
+        assert req.seq == seq
+        c.send(mavlink2.MAVLink_mission_item_int_message(1, 1, seq, 6, 16, 0, 1, 0, 2, 0, 0,
+                                                          int((lat + 0.001 * seq) * 1e7), int(lon * 1e7), -5.0, 0))
+    assert c.drain("MISSION_ACK")[-1].type == mavlink2.MAV_MISSION_ACCEPTED
+    mission = server.autopilot.mission
+    assert len(mission) == 3 and mission[2].x == pytest.approx(lat + 0.002, abs=1e-7)
+    c.send(mavlink2.MAVLink_mission_set_current_message(1, 1, 2))
+    assert c.drain("MISSION_CURRENT")[-1].seq == 2 and server.autopilot.mission_current == 2
+    c.command(mavlink2.MAV_CMD_DO_SET_MISSION_CURRENT, 1)
+    msgs = c.drain()
+    assert [m.seq for m in msgs if m.get_type() == "MISSION_CURRENT"][-1] == 1
+    assert [m.result for m in msgs if m.get_type() == "COMMAND_ACK"] == [0]
+    c.command(mavlink2.MAV_CMD_DO_SET_MISSION_CURRENT, 9)
+    assert c.ack(224).result == mavlink2.MAV_RESULT_DENIED
+
+
+# --- signing -------------------------------------------------------------------------------------------
+def test_signing_rejects_unsigned_commands_and_setup_signing_rotates_the_key():
+    key, new_key = bytes(range(32)), bytes(range(32, 64))
+    srv = make_server(signing_key=key)
+    try:
+        plain, signed = Client(srv, sysid=250), Client(srv, sysid=251, key=key)
+        plain.heartbeat()
+        plain.command(400, 1)
+        plain.send(mavlink2.MAVLink_param_set_message(1, 1, b"SIM_LINK_LOSS", 50.0, 9))
+        plain.send(mavlink2.MAVLink_param_request_read_message(1, 1, b"SIM_LINK_LOSS", -1))  # read-only: allowed
+        assert not srv.autopilot.armed and srv.sim.params.get("SIM_LINK_LOSS") == 0.0
+        assert not plain.drain("COMMAND_ACK") and plain.drain("PARAM_VALUE")
+        assert srv.signing.rejected_by_msg == {"COMMAND_LONG": 1, "PARAM_SET": 1}
+        signed.command(400, 1)
+        assert signed.ack(400).result == 0 and srv.autopilot.armed
+        signed.send(mavlink2.MAVLink_setup_signing_message(1, 1, list(new_key), signing_timestamp_now()))
+        signed.command(400, 0, cmds.ARM_FORCE_MAGIC)  # old key: rejected now
+        assert srv.autopilot.armed
+        signed.sign_with(new_key)
+        signed.command(400, 0, cmds.ARM_FORCE_MAGIC)
+        assert not srv.autopilot.armed
+        signed.step()
+        assert all(f[2] & mavlink2.MAVLINK_IFLAG_SIGNED for f in signed.frames)  # telemetry is signed too
+    finally:
+        srv.close()
+
+
+# --- bad input -----------------------------------------------------------------------------------------
+def _fuzz(server, rng, rounds: int) -> Client:
+    c = Client(server)
+    templates = [
+        mavlink2.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),
+        mavlink2.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 0, 1, 2, 3, 0, 0, 0, 0, 0, 0, 0, 0),
+        mavlink2.MAVLink_mission_item_int_message(1, 1, 0, 6, 16, 0, 1, 0, 0, 0, 0, 1, 1, 1, 0),
+        mavlink2.MAVLink_param_set_message(1, 1, b"SIM_LINK_DUP", 1.0, 9),
+        mavlink2.MAVLink_mission_count_message(1, 1, 3, 0),
+        mavlink2.MAVLink_manual_control_message(1, 0, 0, 500, 0, 0),
+        mavlink2.MAVLink_set_attitude_target_message(0, 1, 1, 0, [1, 0, 0, 0], 0, 0, 0, 0.5),
+        mavlink2.MAVLink_command_int_message(1, 1, 6, 192, 0, 0, 0, 0, 0, 0, 1, 1, 1),
+    ]
+    for _ in range(rounds):
+        choice = rng.integers(0, 3)
+        if choice == 0:
+            c.raw(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8).tobytes())
+        else:
+            frame = bytearray(templates[int(rng.integers(0, len(templates)))].pack(c.enc))
+            if choice == 1:  # payload replaced by random bytes, CRC recomputed: a "valid" hostile message
+                crc_extra = mavlink2.mavlink_map[frame[7] | frame[8] << 8 | frame[9] << 16].crc_extra
+                payload = rng.integers(0, 256, frame[1], dtype=np.uint8).tobytes()
+                body = frame[1:10] + payload
+                crc = mavlink2.x25crc(body + bytes([crc_extra])).crc
+                frame = frame[:10] + payload + crc.to_bytes(2, "little")
+            else:  # truncated or bit-flipped
+                frame = frame[: int(rng.integers(1, len(frame)))] if rng.random() < 0.5 else frame
+                if frame and rng.random() < 0.5:
+                    frame[int(rng.integers(0, len(frame)))] ^= 1 << int(rng.integers(0, 8))
+            c.raw(bytes(frame))
+        c.step()
+    return c
+
+
+def test_bad_input_never_crashes_and_the_vehicle_keeps_flying(server):
+    c = _fuzz(server, np.random.default_rng(1), 400)
+    t_before = server.now
+    c.frames.clear()
+    c.step(50)
+    assert server.now == pytest.approx(t_before + 1.0)
+    assert [m.get_type() for m in c.drain()].count("HEARTBEAT") == 1
+    assert c.link.stats.bad_data > 0
+    assert all(math.isfinite(v) for v in server.sim.plant.eta)
+
+
+@pytest.mark.slow
+def test_bad_input_soak():
+    srv = make_server(seed=3)
+    try:
+        _fuzz(srv, np.random.default_rng(2), 20_000)
+        assert all(math.isfinite(v) for v in srv.sim.plant.eta)
+    finally:
+        srv.close()
+
+
+# --- determinism ---------------------------------------------------------------------------------------
+def _scripted_run(seed: int) -> tuple[bytes, np.ndarray]:
+    srv = make_server(seed=seed)
+    srv.sim.params.set("SIM_LINK_LOSS", 5.0)
+    srv.sim.params.set("SIM_LINK_JITTER", 30.0)
+    out = bytearray()
+    link = srv.attach_link("script", out.extend)
+    enc = mavlink2.MAVLink(None, srcSystem=GCS, srcComponent=190)
+    script = {
+        0: [mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)],
+        10: [mavlink2.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)],
+        11: [mavlink2.MAVLink_command_long_message(1, 1, 176, 0, 1, 4, 0, 0, 0, 0, 0)],
+    }
+    for k in range(0, 1500, 25):
+        script.setdefault(k, []).append(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+        script[k].append(mavlink2.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, 1, 0b110111111000, 40, 10, 6, 0, 0, 0, 0, 0, 0, 0, 0))
+    for k in range(1500):
+        for msg in script.get(k, ()):
+            srv.deliver(link, bytes(msg.pack(enc)))
+        srv.step_once()
+        srv.service()
+    eta = np.array(srv.sim.plant.eta, dtype=float)
+    srv.close()
+    return bytes(out), eta
+
+
+def test_lockstep_same_inputs_same_seed_same_bytes_and_trajectory():
+    out1, eta1 = _scripted_run(seed=5)
+    out2, eta2 = _scripted_run(seed=5)
+    assert out1 == out2 and np.array_equal(eta1, eta2)
+    assert np.hypot(eta1[0], eta1[1]) > 5.0  # it really flew towards the target
+    out3, eta3 = _scripted_run(seed=6)
+    assert out3 != out1
+
+
+# --- serial transport ----------------------------------------------------------------------------------
+def test_serial_endpoint_over_a_pty():
+    master, slave = pty.openpty()
+    srv = make_server(listen=[EndpointSpec("serial", device=os.ttyname(slave), baud=115200)])
+    try:
+        srv.open()
+        enc = mavlink2.MAVLink(None, srcSystem=GCS, srcComponent=190)
+        dec = mavlink2.MAVLink(None)
+        dec.robust_parsing = True
+        os.write(master, bytes(mavlink2.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(enc)))
+        sel = selectors.DefaultSelector()
+        sel.register(master, selectors.EVENT_READ)
+        got = []
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and not any(m.get_type() == "COMMAND_ACK" for m in got):
+            srv.poll(0.01)
+            srv.step_once()
+            if sel.select(0):
+                got.extend(m for m in (dec.parse_buffer(os.read(master, 4096)) or []))
+        sel.close()
+        kinds = {m.get_type() for m in got}
+        assert "COMMAND_ACK" in kinds and "HEARTBEAT" in kinds and srv.autopilot.armed
+    finally:
+        srv.close()
+        os.close(master)
+        os.close(slave)
