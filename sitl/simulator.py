@@ -71,7 +71,7 @@ class Simulator:
             else:
                 log.info("parameter file %s does not exist yet; defaults in use", params_file)
         self._sensors: SensorReadings = self.plant.sense()
-        self.autopilot.observe(self.plant.t, self._sensors)
+        self.autopilot.observe(self._sensors)
 
     # -- clock ----------------------------------------------------------------------------------------
     @property
@@ -98,6 +98,7 @@ class Simulator:
             plant.step(update(plant.t, s))
             s = plant.sense()
         self._sensors = s
+        self.autopilot.observe(s)
 
     def run_for(self, seconds: float) -> None:
         if not math.isfinite(seconds) or seconds < 0:

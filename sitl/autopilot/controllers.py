@@ -15,6 +15,7 @@ import math
 TWO_PI = 2.0 * math.pi
 GAIN_SCHEDULE_MIN, GAIN_SCHEDULE_MAX = 0.25, 4.0
 SURGE_INTEGRATION_BAND = 0.1      # m/s: the feed-forward does the step, the integrator only trims
+SURGE_STEADY_ACCEL = 0.01         # m/s^2: slower than this the vehicle has settled; integrate any error
 DEPTH_INTEGRATION_BAND = 0.5     # m
 HEADING_INTEGRATION_BAND = 0.1   # rad (~6 deg): the integrator trims biases, it does not fly the turn
 
@@ -122,21 +123,29 @@ class SurgeController:
 
     For Fossen's REMUS 100 thrust (KT linear in the advance ratio) and drag are both quadratic in (n, U), so
     the steady-state rpm is proportional to speed: n = SPD_FF * u_d (1525 rpm at 2.5 m/s -> 610 rpm/(m/s)).
+    The integrator trims what the map misses (a head or following current: the DVL measures speed over
+    ground); it runs near the demand or once the vehicle has stopped accelerating, so a speed step is flown
+    by the feed-forward and does not wind it up.
     """
 
-    __slots__ = ("integral",)
+    __slots__ = ("integral", "_u_prev")
 
     def __init__(self) -> None:
         self.integral = 0.0
+        self._u_prev = None
 
     def reset(self) -> None:
         self.integral = 0.0
+        self._u_prev = None
 
     def update(self, cfg, u_d: float, u: float, dt: float, max_rpm: float) -> float:
         e = u_d - u
         ff = cfg.SPD_FF * u_d
         raw = ff + cfg.SPD_KP * e + self.integral
         saturated = (raw >= max_rpm and e > 0.0) or (raw <= 0.0 and e < 0.0)
-        if not saturated and abs(e) < SURGE_INTEGRATION_BAND:
+        steady = (self._u_prev is not None and dt > 0.0
+                  and abs(u - self._u_prev) < SURGE_STEADY_ACCEL * dt)
+        self._u_prev = u
+        if not saturated and (abs(e) < SURGE_INTEGRATION_BAND or steady):
             self.integral = clamp(self.integral + cfg.SPD_KI * e * dt, -cfg.SPD_IMAX, cfg.SPD_IMAX)
         return clamp(raw, 0.0, max_rpm)

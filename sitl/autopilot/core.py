@@ -68,9 +68,13 @@ STATUSTEXT_MAX = 50
 STATUSTEXT_QUEUE = 64
 STICK_INVALID = 32767             # MANUAL_CONTROL: INT16_MAX marks an axis as unused
 STICK_DEADZONE = 50               # of 1000
+PILOT_HEADING_LEAD = math.radians(30.0)
 SURFACE_RESUME_M = 0.5
 TRACK_MIN_SPEED = 0.05            # m/s: slower horizontal velocity targets are treated as "no course"
 DT_MAX = 0.5
+CRAB_MAX_YAW_RATE = 0.02        # rad/s: the sideslip of a turn is not the crab angle of a current
+SAME_TARGET_M = 0.5               # a re-sent position target this close to the last one is the same target
+ORBIT_GAIN_RATIO = 0.5          # orbit guidance distance Delta / radius
 
 # vertical / lateral / thrust control kinds
 V_DEPTH, V_PITCH, V_STERN = "depth", "pitch", "stern"
@@ -277,8 +281,10 @@ class Autopilot:
             t.z = previous.z if keep else self._sensors.depth_m
         if t.yaw is None and t.yaw_rate is not None:
             t.yaw = previous.yaw if (previous is not None and previous.yaw is not None) else self._ref_heading
+        same_point = (previous is not None and previous.kind == t.kind == KIND_POSITION
+                      and math.hypot(previous.x - t.x, previous.y - t.y) < SAME_TARGET_M)
         self.guided = t
-        self._guided_reached = False
+        self._guided_reached = self._guided_reached and same_point   # a re-sent point stays reached
         self.target_timeout = False
         return CommandResult.ok()
 
@@ -311,11 +317,10 @@ class Autopilot:
         return r
 
     # ==== the control step ==========================================================================
-    def observe(self, now: float, sensors) -> None:
-        """Take sensor readings without running the loops (the Simulator primes the autopilot with this)."""
+    def observe(self, sensors) -> None:
+        """Take the latest sensor readings without running the loops, so commands that arrive between two
+        updates (arming checks, body-frame targets) see the present state."""
         self._sensors = sensors
-        self._t_last = now
-        self._now = now
 
     def update(self, now: float, sensors):
         """One autopilot cycle: failsafes, mode guidance, inner loops -> ActuatorCommand."""
@@ -339,7 +344,7 @@ class Autopilot:
 
     def _update_sideslip(self, s, dt: float) -> None:
         """Low-pass estimate of the sideslip over ground beta = atan2(v, u), on straight runs only."""
-        if dt <= 0.0 or s.dvl_u < 0.3 or abs(s.r) > 0.05:
+        if dt <= 0.0 or s.dvl_u < 0.3 or abs(s.r) > CRAB_MAX_YAW_RATE:
             return
         beta = math.atan2(s.dvl_v, s.dvl_u)
         self._sideslip += (beta - self._sideslip) * min(1.0, dt / self.cfg.CRAB_TC)
@@ -348,7 +353,8 @@ class Autopilot:
         cfg = self.cfg
         speed = s.dvl_u
         if self._lateral == L_HEADING:
-            rudder = self.heading_loop.update(cfg, self._ref_heading, s.yaw_rad, s.r, speed, dt, self.max_rudder)
+            rudder = self.heading_loop.update(cfg, self._ref_heading, s.yaw_rad, s.r - self._ref_yaw_rate, speed, dt,
+                                              self.max_rudder)
         else:
             rudder = clamp(self._direct_rudder, -self.max_rudder, self.max_rudder)
         if self._vertical == V_STERN:
@@ -370,6 +376,8 @@ class Autopilot:
         self._lateral, self._vertical, self._thrust = L_RUDDER, V_STERN, T_RPM
         self._direct_rudder = self._direct_stern = self._direct_rpm = 0.0
         self._ref_heading = self._ref_depth = self._ref_pitch = self._ref_vz = self._ref_surge = 0.0
+        self._ref_yaw_rate = 0.0                  # heading-rate feed-forward (orbits), rad/s
+        self._auto_holding = False
         self._min_depth_ref = 0.0
         self._hold = (0.0, 0.0, 0.0, 0.0)         # x, y, depth, radius (0 = LOIT_RADIUS)
         self._target_bearing = self._wp_dist = self._xtrack = 0.0
@@ -388,6 +396,7 @@ class Autopilot:
         self.guided = None
         self.target_timeout = False
         self._surfaced = False
+        self._auto_holding = False
         self._position_target = None
         self._min_depth_ref = 0.0
         if s is not None:
@@ -395,7 +404,7 @@ class Autopilot:
             self._ref_depth = s.depth_m
             self._ref_pitch = 0.0
             self._ref_vz = 0.0
-            self._set_hold(s.nav_x, s.nav_y, s.depth_m)
+            self._hold_here(s)
             if mode == SubMode.AUTO:
                 if self.mission_exec.phase == PHASE_DONE:
                     self.mission_exec.current = 1
@@ -403,8 +412,15 @@ class Autopilot:
         if changed:
             log.info("mode -> %s", mode.name)
 
-    def _set_hold(self, x: float, y: float, depth: float, radius: float = 0.0) -> None:
-        self._hold = (x, y, max(0.0, min(depth, self._depth_limit())), radius)
+    def _hold_here(self, s, radius: float = 0.0, depth: float | None = None) -> None:
+        """Hold where the vehicle is. A torpedo cannot hover, so it orbits clockwise; the orbit centre is one
+        radius to starboard, so the vehicle is already on the circle, heading along it, passes through the
+        hold point every lap and never strays more than a diameter from it."""
+        r = radius if radius > 0.0 else self.cfg.LOIT_RADIUS
+        side = s.yaw_rad + 0.5 * math.pi
+        z = s.depth_m if depth is None else depth
+        self._hold = (s.nav_x + r * math.cos(side), s.nav_y + r * math.sin(side),
+                      max(0.0, min(z, self._depth_limit())), r)
 
     def _run_mode(self, now: float, s, dt: float) -> None:
         m = self.mode
@@ -431,7 +447,10 @@ class Autopilot:
     def _pilot_heading(self, now: float, dt: float) -> None:
         r = self._sticks(now)[3]
         if abs(r) > STICK_DEADZONE:
-            self._ref_heading = wrap_2pi(self._ref_heading + math.radians(self.cfg.PILOT_YAW_RATE) * r / 1000.0 * dt)
+            psi = self._sensors.yaw_rad
+            lead = clamp(wrap_pi(self._ref_heading + math.radians(self.cfg.PILOT_YAW_RATE) * r / 1000.0 * dt - psi),
+                         -PILOT_HEADING_LEAD, PILOT_HEADING_LEAD)
+            self._ref_heading = wrap_2pi(psi + lead)     # the reference never runs far ahead of the vehicle
         self._lateral = L_HEADING
 
     def _run_manual(self, now: float) -> None:
@@ -489,27 +508,34 @@ class Autopilot:
         self._ref_surge = surge
         self._ref_depth = depth
         self._ref_vz = vz_ff
+        self._ref_yaw_rate = 0.0
 
     def _steady(self, heading: float, surge: float, depth: float, vz_ff: float) -> None:
         """Hold a heading (not a course) at a surge speed and a depth reference."""
         self._lateral, self._vertical, self._thrust = L_HEADING, V_DEPTH, T_SPEED
         self._ref_heading, self._ref_surge, self._ref_depth, self._ref_vz = heading, surge, depth, vz_ff
+        self._ref_yaw_rate = 0.0
 
     def _fly_hold(self, s) -> None:
         hx, hy, hz, radius = self._hold
         cfg = self.cfg
         r = radius if radius > 0.0 else cfg.LOIT_RADIUS
-        course, _ = orbit_course(s.nav_x, s.nav_y, hx, hy, r, max(r * 0.5, 2.0))
+        course, d = orbit_course(s.nav_x, s.nav_y, hx, hy, r, max(r * ORBIT_GAIN_RATIO, 2.0))
         self._track(course, cfg.LOIT_SPEED, hz, 0.0)
+        if abs(d - r) < 0.5 * r:                  # on the circle: turn-rate feed-forward U / R (clockwise)
+            self._ref_yaw_rate = cfg.LOIT_SPEED / r
         self._target_bearing, self._wp_dist = los_to_point(s.nav_x, s.nav_y, hx, hy)
         self._xtrack = 0.0
 
     def _run_auto(self, now: float, s) -> None:
         d = self.mission_exec.update(now, s.nav_x, s.nav_y, s.depth_m, self.cfg)
         if d.holding:
-            self._hold = (d.hold_x, d.hold_y, min(d.depth, self._depth_limit()), d.hold_radius)
+            if not self._auto_holding:
+                self._hold_here(s, radius=d.hold_radius, depth=d.depth)
+            self._auto_holding = True
             self._fly_hold(s)
         else:
+            self._auto_holding = False
             self._track(d.course, d.surge, d.depth, d.vz_ff)
             self._target_bearing, self._wp_dist, self._xtrack = d.target_bearing, d.wp_dist, d.xtrack
         self._position_target = PositionTarget(VEL_IGNORE | ACC_IGNORE | YAW_IGNORE | YAW_RATE_IGNORE,
@@ -529,7 +555,7 @@ class Autopilot:
         if t is not None and self._guided_expired(t, now):
             self.guided = t = None
             self.target_timeout = True
-            self._set_hold(s.nav_x, s.nav_y, s.depth_m)
+            self._hold_here(s)
             self._say(MAV_SEVERITY_WARNING, "GUIDED target timeout: holding")
         if t is None:
             self._position_target = None
@@ -546,7 +572,7 @@ class Autopilot:
             radius = cfg.WPNAV_RADIUS * 0.01
             if dist <= radius and not self._guided_reached:
                 self._guided_reached = True
-                self._set_hold(t.x, t.y, t.z)
+                self._hold_here(s, depth=t.z)
             if self._guided_reached:
                 self._fly_hold(s)
             else:

@@ -1,0 +1,135 @@
+"""Mode numbers and semantics, arming rules, pilot input, SERVO_OUTPUT_RAW mapping."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from protocols.ardusub import SubMode
+from sitl.autopilot import SUPPORTED_MODES, STERN_NOSE_UP_SIGN
+from sitl.autopilot.types import (
+    MAV_RESULT_DENIED, MAV_RESULT_FAILED, MAV_RESULT_UNSUPPORTED, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL,
+    MAV_STATE_STANDBY,
+)
+from tests.test_autopilot_support import armed_in, fly, make_sim
+
+
+def test_mode_numbers_are_ardusubs():
+    assert {int(m) for m in SUPPORTED_MODES} == {0, 2, 3, 4, 9, 16, 19}
+    sim = make_sim()
+    ap = sim.autopilot
+    assert ap.mode == SubMode.MANUAL                          # a torpedo boots in MANUAL, disarmed
+    for number in (0, 2, 4, 9, 16, 19):
+        r = ap.set_mode(sim.time_s, number)
+        assert r.accepted and ap.mode == number and ap.status().mode == number
+
+
+def test_mode_rejections_say_why():
+    sim = make_sim()
+    ap = sim.autopilot
+    r = ap.set_mode(sim.time_s, SubMode.ACRO)
+    assert not r.accepted and r.result == MAV_RESULT_UNSUPPORTED and "ACRO" in r.reason
+    r = ap.set_mode(sim.time_s, 99)
+    assert not r.accepted and r.result == MAV_RESULT_DENIED and "unknown" in r.reason
+    r = ap.set_mode(sim.time_s, SubMode.AUTO)
+    assert not r.accepted and r.result == MAV_RESULT_FAILED and "mission" in r.reason
+    assert ap.mode == SubMode.MANUAL
+
+
+def test_arming_rules_and_system_status():
+    sim = make_sim()
+    ap = sim.autopilot
+    assert ap.system_status == MAV_STATE_STANDBY and not ap.armed
+    sim.plant.faults.leak = True
+    sim.step()                                                     # the sensors now report the leak
+    r = ap.arm(sim.time_s)
+    assert not r.accepted and "leak" in r.reason and not ap.armed
+    assert any("leak" in text for _, text in ap.drain_statustext())
+    assert ap.arm(sim.time_s, force=True).accepted and ap.armed    # the 21196 magic forces it
+    assert ap.disarm(sim.time_s).accepted and not ap.armed
+    sim.plant.faults.leak = False
+    sim.step(2)
+    assert ap.arm(sim.time_s).accepted and ap.system_status == MAV_STATE_ACTIVE
+    assert ap.arm(sim.time_s).accepted                             # arming twice is harmless
+
+
+def test_disarmed_outputs_are_neutral_whatever_the_sticks():
+    sim = make_sim(u=0.0)
+    ap = sim.autopilot
+    ap.manual_control(sim.time_s, 1000, 0, 1000, 1000)
+    fly(sim, 2.0)
+    assert np.allclose(sim.plant.actuators, 0.0, atol=1e-9)
+    assert ap.status().servo_pwm == (1500,) * 8
+
+
+def test_manual_sticks_drive_the_actuators_and_servo_pwm():
+    sim = armed_in(make_sim(u=0.0), SubMode.MANUAL)
+    ap = sim.autopilot
+    ap.manual_control(sim.time_s, 1000, 300, 1000, -500)       # full ahead, y ignored, stick up, yaw left half
+    sim.step()
+    st = ap.status()
+    assert st.servo_pwm[0] == 1300                             # rudder -half
+    assert st.servo_pwm[1] == (1100 if STERN_NOSE_UP_SIGN < 0 else 1900)   # full nose-up fin
+    assert st.servo_pwm[2] == 1900                             # full rpm
+    fly(sim, 5.0, lambda s: ap.manual_control(s.time_s, 1000, 0, 1000, -500), every=0.5)
+    assert sim.plant.actuators[2] > 0.95 * sim.plant.vehicle.max_rpm
+    fly(sim, 4.0)                                              # no MANUAL_CONTROL for > FS_PILOT_TIMEOUT
+    assert ap.status().servo_pwm[:3] == (1500, 1500, 1500)
+    ap.manual_control(sim.time_s, 32767, 0, 32767, 32767)      # INT16_MAX = axis unused = centred
+    sim.step()
+    assert ap.status().servo_pwm[:3] == (1500, 1500, 1500)
+
+
+def test_stabilize_holds_heading_and_yaw_stick_turns():
+    sim = armed_in(make_sim(u=1.5, z=10.0), SubMode.STABILIZE)
+    ap = sim.autopilot
+    hold = lambda s: ap.manual_control(s.time_s, 600, 0, 500, 0)
+    rows = fly(sim, 10.0, hold)
+    assert np.abs(np.degrees(rows[:, 6])).max() < 1.0
+    rows = fly(sim, 10.0, lambda s: ap.manual_control(s.time_s, 600, 0, 500, 1000))
+    turned = math.degrees(rows[-1, 6])
+    assert turned > 0.6 * sim.params.get("PILOT_YAW_RATE") * 10.0      # heading rate from the stick
+    rows = fly(sim, 15.0, hold)
+    assert abs(math.degrees(rows[-1, 6]) - math.degrees(rows[0, 6])) < 10.0   # released: holds
+
+
+def test_alt_hold_holds_depth_and_the_throttle_stick_changes_it():
+    sim = armed_in(make_sim(u=1.2, z=10.0), SubMode.ALT_HOLD)
+    ap = sim.autopilot
+    rows = fly(sim, 20.0)
+    assert np.abs(rows[:, 3] - 10.0).max() < 0.2
+    assert abs(rows[-1, 7] - sim.params.get("LOIT_SPEED")) < 0.1     # centre stick: way on for the fins
+    fly(sim, 10.0, lambda s: ap.manual_control(s.time_s, 0, 0, 0, 0))  # stick down: descend
+    assert sim.plant.eta[2] > 11.3
+    depth = sim.plant.eta[2]
+    fly(sim, 20.0, lambda s: ap.manual_control(s.time_s, 0, 0, 500, 0))
+    assert abs(sim.plant.eta[2] - ap.status().target_depth) < 0.3
+    assert ap.status().target_depth >= depth - 0.01
+
+
+def test_surface_mode_brings_the_vehicle_up_and_stops_the_propeller():
+    sim = armed_in(make_sim(u=1.5, z=8.0), SubMode.SURFACE)
+    rows = fly(sim, 60.0)
+    texts = [t for _, t in sim.autopilot.drain_statustext()]
+    assert "Surfaced" in texts
+    assert rows[-1, 3] < 0.3
+    assert abs(sim.plant.actuators[2]) < 50.0
+
+
+def test_poshold_stays_near_where_it_was_engaged():
+    sim = armed_in(make_sim(u=1.5, z=6.0, x=10.0, y=-5.0), SubMode.POSHOLD)
+    rows = fly(sim, 120.0)
+    d = np.hypot(rows[:, 1] - 10.0, rows[:, 2] + 5.0)
+    assert d.max() < 2.0 * sim.params.get("LOIT_RADIUS") + 5.0
+    assert np.abs(rows[:, 3] - 6.0).max() < 0.3
+
+
+@pytest.mark.parametrize("mode", [SubMode.GUIDED, SubMode.AUTO])
+def test_failsafe_status_is_critical(mode):
+    sim = make_sim()
+    ap = sim.autopilot
+    sim.plant.faults.leak = True
+    sim.step(2)                                                    # sensed, then checked by update()
+    assert ap.system_status == MAV_STATE_CRITICAL and ap.status().failsafe.leak
