@@ -1,0 +1,39 @@
+"""``auto``, the default compressor: the best method we have, not a metaheuristic.
+
+Greedy removal/merging and best-improvement local descent (``greedy.py``), then iterated local search
+(``ils.py``) until the time limit, the budget, or ``patience`` rounds without improvement. Every reported
+Phi is exact. Default time limit: 1 s for routes up to 500 points, then 1 s per 250 points (4 s at 1000).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from companion.compress.base import Optimizer
+from companion.compress.greedy import LOCAL_WINDOW, greedy_then_descend
+from companion.compress.ils import PATIENCE, iterated_local_search
+from companion.compress.problem import CompressionProblem
+
+SECONDS_BASE = 1.0  # time limit for routes up to POINTS_BASE points
+POINTS_BASE = 500
+SECONDS_PER_POINT_ABOVE = 1.0 / 250
+
+
+class Auto(Optimizer):
+    name = "auto"
+
+    def __init__(self, window: int = LOCAL_WINDOW, patience: int = PATIENCE, time_limit: float | None = None) -> None:
+        self.window = window
+        self.patience = patience
+        self.time_limit = time_limit
+
+    def default_time_limit(self, problem: CompressionProblem) -> float:
+        if self.time_limit is not None:
+            return self.time_limit
+        if problem.n <= POINTS_BASE:
+            return SECONDS_BASE
+        return problem.n * SECONDS_PER_POINT_ABOVE
+
+    def search(self, problem: CompressionProblem, rng: np.random.Generator) -> None:
+        ls, state = greedy_then_descend(problem, self.window)
+        iterated_local_search(ls, state, rng, patience=self.patience)

@@ -1,0 +1,70 @@
+"""Search operators shared by the metaheuristics, each after its equation in the seed paper.
+
+- ``levy_steps``: Levy flight steps by Mantegna's algorithm (eq. 27; Mantegna 1994, as in Yang & Deb's
+  cuckoo search).
+- ``sample_truncated_gaussian``: draw from the compact model's truncated Gaussian on [-1, 1] by inverting
+  its CDF (eqs. 28-29; Mininno et al., "Compact differential evolution", IEEE TEVC 2011).
+- ``update_perturbation_vector``: the winner/loser update of the PV with a virtual population Np
+  (eqs. 30-31; the variance update uses winner^2 - loser^2 as in Mininno et al.; the paper's print drops
+  the squares).
+- ``sma_weights``: slime-mould weights (eq. 22, and eq. 32 for the compact variant).
+"""
+
+from __future__ import annotations
+
+from math import gamma, pi, sin
+
+import numpy as np
+from scipy.special import erf, erfinv
+
+LEVY_BETA = 1.5  # Mantegna's exponent, the usual choice in cuckoo search and Levy-flight SMA variants
+MIN_SIGMA = 1e-3  # floor on a PV standard deviation, so the model never collapses to a point
+SQRT2 = np.sqrt(2.0)
+
+
+def levy_steps(rng: np.random.Generator, shape, beta: float = LEVY_BETA) -> np.ndarray:
+    """Levy(beta) steps by Mantegna's algorithm: u / |v|^(1/beta), u ~ N(0, sigma_u^2), v ~ N(0, 1)."""
+    sigma_u = (gamma(1 + beta) * sin(pi * beta / 2) / (gamma((1 + beta) / 2) * beta * 2 ** ((beta - 1) / 2))) ** (
+        1 / beta
+    )
+    u = rng.normal(0.0, sigma_u, shape)
+    v = rng.normal(0.0, 1.0, shape)
+    return u / np.abs(v) ** (1 / beta)
+
+
+def sample_truncated_gaussian(rng: np.random.Generator, mu: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """One draw per element from N(mu, sigma^2) truncated to [-1, 1], by the inverse of eq. (29)."""
+    s = SQRT2 * sigma
+    lo = erf((mu + 1.0) / s)  # erf((mu+1)/(sqrt2 delta)) in eq. (29)
+    span = lo + erf((1.0 - mu) / s)  # denominator of eq. (29)
+    u = rng.random(mu.shape)
+    x = mu + s * erfinv(np.clip(u * span - lo, -1 + 1e-15, 1 - 1e-15))
+    return np.clip(x, -1.0, 1.0)
+
+
+def update_perturbation_vector(mu, sigma, winner, loser, np_virtual: float):
+    """Eqs. (30)-(31): move the PV towards the winner; returns new (mu, sigma)."""
+    mu_new = mu + (winner - loser) / np_virtual  # eq. (30)
+    var = sigma**2 + mu**2 - mu_new**2 + (winner**2 - loser**2) / np_virtual  # eq. (31)
+    return np.clip(mu_new, -1.0, 1.0), np.sqrt(np.maximum(var, MIN_SIGMA**2))
+
+
+def sma_weights(fitness: np.ndarray, best, worst, rng: np.random.Generator, upper: np.ndarray) -> np.ndarray:
+    """Eq. (22)/(32): 1 +- r log10(1 + (best - S)/(best - worst)); '+' where ``upper`` is True.
+
+    ``best``/``worst`` may be scalars (one population) or arrays (one compact mould each)."""
+    span = np.asarray(best - worst, dtype=float)
+    safe = np.where(span == 0, 1.0, span)
+    ratio = np.where(span == 0, 0.0, (best - fitness) / safe)
+    delta = rng.random(np.shape(fitness)) * np.log10(1.0 + np.clip(ratio, 0.0, 1.0))
+    return np.where(upper, 1.0 + delta, 1.0 - delta)
+
+
+def sma_a(iteration: int, max_iter: int) -> float:
+    """Eq. (21): a = arctanh(1 - it/Max_it), with it counted from 1 so that a stays finite."""
+    return float(np.arctanh(max(1.0 - (iteration + 1) / max_iter, 0.0)))
+
+
+def sma_b(iteration: int, max_iter: int) -> float:
+    """Eq. (24): b = 1 - it/Max_it (it from 1)."""
+    return 1.0 - (iteration + 1) / max_iter

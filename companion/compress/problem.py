@@ -1,0 +1,339 @@
+"""The compression objective of the seed paper, eq. (33), evaluated for many subsets at once.
+
+A route of n timed points P_j = (X_j, Y_j, Z_j) @ T_j with heading psi_j (eq. 14) is modelled by one
+not-a-knot cubic spline per channel through a subset S of its rows (eqs. 15-17, Matlab ``spline``).
+The index function is
+
+    Phi(S) = sum_j ( w_p ||p_j - p_S(T_j)||_2 + w_psi |psi_j - psi_S(T_j)| ) + a_k |S|      # eq. (33)
+
+summed over ALL n points j, with w_p = w_psi = 1 and a_k = 5e-4 by default.
+
+Batched evaluation: the subsets of a population are laid end to end and their slope systems (one
+tridiagonal system per subset, not-a-knot end rows as in ``scipy.interpolate.CubicSpline``) are stacked
+block-diagonally into ONE banded system, solved by one LAPACK call for all four channels; every route
+point is then mapped to its piece (cumulative sum over the membership mask) and evaluated by Horner's
+rule. Subsets of different sizes share the same solve.
+
+Locality: a not-a-knot spline is global, but the influence of a knot change decays by about
+2 - sqrt(3) ~ 0.27 per knot. ``window_deltas`` re-fits only a window of knots around a change, with the
+window ends clamped to the current spline's slopes, so the unchanged spline is reproduced exactly and
+the change in Phi is predicted to ~1e-4 relative with a window of 6 knots each side. Local search
+uses these predictions only to choose moves; every reported Phi comes from an exact evaluation.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import solve_banded
+
+log = logging.getLogger(__name__)
+
+# --- parameters of eq. (33) (seed paper, Section 5) -------------------------------------------------
+A_K = 5e-4  # penalty per interpolation point
+POSITION_WEIGHT = 1.0  # per metre of position error
+HEADING_WEIGHT = 1.0  # per radian of heading error
+CHANNELS = ("x", "y", "z", "yaw")
+
+
+class BudgetExhausted(Exception):
+    """Raised inside an optimizer when the evaluation budget or the time limit is used up."""
+
+
+@dataclass(frozen=True)
+class ObjectiveWeights:
+    """Weights of eq. (33)."""
+
+    position_weight: float = POSITION_WEIGHT
+    heading_weight: float = HEADING_WEIGHT
+    a_k: float = A_K
+
+
+@dataclass
+class Incumbent:
+    """The best subset evaluated so far (exact Phi)."""
+
+    mask: np.ndarray
+    objective: float
+    evaluations: int
+
+
+class CompressionProblem:
+    """A route and the eq. (33) objective over subsets of its rows.
+
+    ``t`` (n,) strictly increasing seconds, ``positions`` (n, 3) NED metres, ``yaw_rad`` (n,) unwrapped.
+    ``budget`` caps the number of subsets evaluated (each evaluated subset counts one, windowed or full);
+    ``time_limit`` caps wall seconds from construction (or ``restart_clock``). Either raises
+    ``BudgetExhausted`` after the rows that fit have been evaluated, and the best subset seen is kept in
+    ``incumbent``, so an optimizer can always return a valid subset.
+    """
+
+    def __init__(
+        self,
+        t,
+        positions,
+        yaw_rad,
+        weights: ObjectiveWeights = ObjectiveWeights(),
+        *,
+        budget: int | None = None,
+        time_limit: float | None = None,
+        progress: Callable[[float, float], None] | None = None,
+    ) -> None:
+        t = np.asarray(t, dtype=float)
+        positions = np.asarray(positions, dtype=float)
+        yaw_rad = np.asarray(yaw_rad, dtype=float)
+        if t.ndim != 1 or t.size < 4:
+            raise ValueError("a route needs at least 4 points")
+        if positions.shape != (t.size, 3) or yaw_rad.shape != t.shape:
+            raise ValueError("positions must be (n, 3) and yaw (n,) with n = len(t)")
+        if not np.all(np.diff(t) > 0):
+            raise ValueError("t must be strictly increasing")
+        self.t = t
+        self.values = np.column_stack([positions, yaw_rad])  # (n, 4): x, y, z, yaw
+        self._channels = np.ascontiguousarray(self.values.T)  # (4, n)
+        self.n = t.size
+        self.weights = weights
+        self.budget = budget
+        self.time_limit = time_limit
+        self.progress = progress
+        self.evaluations = 0
+        self.incumbent: Incumbent | None = None
+        self.history: list[tuple[int, float]] = []  # (evaluations, best Phi) at each improvement
+        self._t0 = time.perf_counter()
+        self._deadline = None if time_limit is None else self._t0 + time_limit
+
+    @classmethod
+    def from_route(cls, route, weights: ObjectiveWeights = ObjectiveWeights(), **kw) -> "CompressionProblem":
+        """From a ``protocols.route.Route`` (anything with ``t``, ``positions``, ``yaw_rad``)."""
+        return cls(route.t, route.positions, route.yaw_rad, weights, **kw)
+
+    # --- bookkeeping ------------------------------------------------------------------------------
+    @property
+    def elapsed(self) -> float:
+        return time.perf_counter() - self._t0
+
+    def restart_clock(self) -> None:
+        self._t0 = time.perf_counter()
+        self._deadline = None if self.time_limit is None else self._t0 + self.time_limit
+
+    @property
+    def fraction_done(self) -> float:
+        """Share of the budget or of the time limit used, whichever is larger (for progress bars)."""
+        done = 0.0
+        if self.budget:
+            done = self.evaluations / self.budget
+        if self.time_limit:
+            done = max(done, self.elapsed / self.time_limit)
+        return min(done, 1.0)
+
+    @property
+    def remaining(self) -> int | None:
+        return None if self.budget is None else max(self.budget - self.evaluations, 0)
+
+    def _admit(self, rows: int) -> int:
+        """How many of ``rows`` requested evaluations may run now; raises when none may."""
+        if self._deadline is not None and time.perf_counter() > self._deadline:
+            raise BudgetExhausted("time limit")
+        if self.budget is None:
+            return rows
+        allowed = min(rows, self.budget - self.evaluations)
+        if allowed <= 0:
+            raise BudgetExhausted("evaluation budget")
+        return allowed
+
+    def _record(self, masks: np.ndarray, phi: np.ndarray) -> None:
+        self.evaluations += len(phi)
+        best = int(np.argmin(phi))
+        if self.incumbent is None or phi[best] < self.incumbent.objective:
+            self.incumbent = Incumbent(masks[best].copy(), float(phi[best]), self.evaluations)
+            self.history.append((self.evaluations, float(phi[best])))
+        if self.progress is not None:
+            self.progress(self.fraction_done, self.incumbent.objective)
+
+    # --- public evaluation ------------------------------------------------------------------------
+    def evaluate(self, masks) -> np.ndarray:
+        """Phi (eq. 33) of each row of a boolean membership matrix (B, n); counts B evaluations.
+
+        Every row must keep both end points. If the budget allows only part of the batch, that part is
+        evaluated and recorded, then ``BudgetExhausted`` is raised.
+        """
+        masks = np.atleast_2d(np.asarray(masks, dtype=bool))
+        if masks.shape[1] != self.n or not (masks[:, 0].all() and masks[:, -1].all()):
+            raise ValueError("each subset must be a length-n mask keeping the first and last point")
+        allowed = self._admit(len(masks))
+        phi = self.objective_unbudgeted(masks[:allowed])
+        self._record(masks[:allowed], phi)
+        if allowed < len(masks):
+            raise BudgetExhausted("evaluation budget")
+        return phi
+
+    def evaluate_indices(self, indices) -> float:
+        """Phi of one subset given as row indices (counted)."""
+        return float(self.evaluate(self.mask_from_indices(indices))[0])
+
+    def objective_unbudgeted(self, masks: np.ndarray) -> np.ndarray:
+        """Phi for each mask row, not counted (for tests and final reporting)."""
+        errors = self._mask_point_errors(masks)
+        return errors.sum(axis=1) + self.weights.a_k * masks.sum(axis=1)
+
+    def mask_from_indices(self, indices) -> np.ndarray:
+        mask = np.zeros(self.n, dtype=bool)
+        mask[np.asarray(indices, dtype=int)] = True
+        mask[0] = mask[-1] = True
+        return mask
+
+    def point_errors(self, mask) -> np.ndarray:
+        """Per-point error terms of eq. (33) for one subset (not counted)."""
+        return self._mask_point_errors(np.atleast_2d(mask))[0]
+
+    # --- the stacked spline engine ----------------------------------------------------------------
+    def _mask_point_errors(self, masks: np.ndarray) -> np.ndarray:
+        """(B, n) per-point error terms for full subsets given as masks."""
+        rows, knots = np.nonzero(masks)
+        counts = np.bincount(rows, minlength=len(masks))
+        ends = np.cumsum(counts)
+        coefs, _ = self._fit(knots, ends - counts, ends - 1)
+        # piece of each point: the last knot at or before it, but never the block's final knot
+        piece = np.cumsum(masks, axis=1) - 1
+        np.minimum(piece, (counts - 2)[:, None], out=piece)
+        piece += (ends - counts)[:, None]
+        return self._errors_at(coefs, knots, piece.ravel(), np.tile(np.arange(self.n), len(masks))).reshape(
+            masks.shape
+        )
+
+    def _fit(self, knots, first, last, left_slope=None, right_slope=None):
+        """Cubic pieces for stacked blocks of knots (rows first[b]..last[b] of ``knots``).
+
+        Not-a-knot ends (eqs. 15-17, Matlab ``spline``; parabola for 3 knots, line for 2) unless
+        ``left_slope``/``right_slope`` (B, 4) give clamped end slopes (NaN rows = not-a-knot).
+        Returns coefs (4, 4 channels, N-1) in Matlab order c3, c2, c1, c0 (eq. 16) and the slopes (N, 4).
+        """
+        tk = self.t[knots]
+        yk = self._channels[:, knots]  # (4, N) channel-major: the solve sees a Fortran-ordered (N, 4) rhs
+        N = tk.size
+        h = np.diff(tk)
+        h[h == 0] = 1.0  # across block joins only; those pieces are never used
+        m = np.diff(yk, axis=1) / h
+        # interior rows for every row first (slices are cheap), end rows overwritten below
+        diag = np.empty(N)
+        upper = np.zeros(N)  # coefficient of s[r+1] in row r
+        lower = np.zeros(N)  # coefficient of s[r-1] in row r
+        rhs = np.empty((4, N))
+        diag[1:-1] = 2.0 * (h[:-1] + h[1:])
+        upper[1:-1] = h[:-1]
+        lower[1:-1] = h[1:]
+        rhs[:, 1:-1] = 3.0 * (h[1:] * m[:, :-1] + h[:-1] * m[:, 1:])
+        upper[last] = 0.0
+        lower[first] = 0.0
+        size = last - first + 1
+        big = size >= 4
+        # not-a-knot start rows (the formulation of scipy's CubicSpline)
+        f = first[big]
+        d = tk[f + 2] - tk[f]
+        diag[f] = h[f + 1]
+        upper[f] = d
+        rhs[:, f] = ((h[f] + 2 * d) * h[f + 1] * m[:, f] + h[f] ** 2 * m[:, f + 1]) / d
+        # not-a-knot end rows
+        e = last[big]
+        d = tk[e] - tk[e - 2]
+        diag[e] = h[e - 2]
+        lower[e] = d
+        rhs[:, e] = (h[e - 1] ** 2 * m[:, e - 2] + (2 * d + h[e - 1]) * h[e - 2] * m[:, e - 1]) / d
+        # 3 knots: the interpolating parabola; 2 knots: the line (Matlab semantics)
+        for a in first[size == 3]:
+            mid = (h[a + 1] * m[:, a] + h[a] * m[:, a + 1]) / (h[a] + h[a + 1])
+            _identity_rows(diag, upper, lower, rhs, [a, a + 1, a + 2], [2 * m[:, a] - mid, mid, 2 * m[:, a + 1] - mid])
+        for a in first[size == 2]:
+            _identity_rows(diag, upper, lower, rhs, [a, a + 1], [m[:, a], m[:, a]])
+        # clamped window ends (window_errors only; blocks of >= 4 knots)
+        for slopes, rows in ((left_slope, first), (right_slope, last)):
+            if slopes is None:
+                continue
+            use = ~np.isnan(slopes[:, 0])
+            rr = rows[use]
+            diag[rr] = 1.0
+            upper[rr] = 0.0
+            lower[rr] = 0.0
+            rhs[:, rr] = slopes[use].T
+        ab = np.empty((3, N))
+        ab[0, 0] = 0.0
+        ab[0, 1:] = upper[:-1]
+        ab[1] = diag
+        ab[2, :-1] = lower[1:]
+        ab[2, -1] = 0.0
+        s = solve_banded((1, 1), ab, rhs.T, overwrite_ab=True, overwrite_b=True, check_finite=False).T
+        # Hermite form of each piece (eq. 16), stored (4 coefficients, 4 channels, N-1)
+        coefs = np.empty((4, 4, N - 1))
+        s0 = s[:, :-1]
+        s1 = s[:, 1:]
+        coefs[3] = yk[:, :-1]
+        coefs[2] = s0
+        coefs[1] = (3.0 * m - 2.0 * s0 - s1) / h
+        coefs[0] = (s0 + s1 - 2.0 * m) / (h * h)
+        return coefs, s.T
+
+    def _errors_at(self, coefs, knots, piece, points) -> np.ndarray:
+        """Eq. (33) error terms at route rows ``points`` evaluated on pieces ``piece`` (Horner, eq. 16)."""
+        dt = self.t[points] - self.t[knots[piece]]
+        val = coefs[0][:, piece]
+        for k in (1, 2, 3):
+            val *= dt
+            val += coefs[k][:, piece]
+        diff = self._channels[:, points] - val
+        w = self.weights
+        pos = np.sqrt(diff[0] ** 2 + diff[1] ** 2 + diff[2] ** 2)
+        return w.position_weight * pos + w.heading_weight * np.abs(diff[3])
+
+    # --- windowed evaluation for local moves ------------------------------------------------------
+    def window_errors(self, windows: tuple[np.ndarray, np.ndarray], left_slope, right_slope) -> np.ndarray:
+        """Sum of error terms over the points spanned by each knot window (counts one per window).
+
+        ``windows`` is (flat knot rows, block sizes); ends with a NaN slope row use not-a-knot (only
+        where the window reaches the route's own ends), others are clamped to the given slopes.
+        """
+        knots, sizes = windows
+        if self._admit(len(sizes)) < len(sizes):
+            raise BudgetExhausted("evaluation budget")  # a part of a neighbourhood is of no use
+        ends = np.cumsum(sizes)
+        first = ends - sizes
+        last = ends - 1
+        coefs, _ = self._fit(knots, first, last, left_slope, right_slope)
+        lo = knots[first]
+        hi = knots[last]
+        npts = hi - lo + 1
+        block = np.repeat(np.arange(len(sizes)), npts)
+        points = np.arange(npts.sum()) - np.repeat(np.cumsum(npts) - npts, npts) + np.repeat(lo, npts)
+        # piece: global knot row at or before the point, never the block's last row
+        key_knots = np.repeat(np.arange(len(sizes)), sizes) * (self.n + 1) + knots
+        piece = np.searchsorted(key_knots, block * (self.n + 1) + points, side="right") - 1
+        np.minimum(piece, np.repeat(last - 1, npts), out=piece)
+        err = self._errors_at(coefs, knots, piece, points)
+        self.evaluations += len(sizes)
+        return np.bincount(block, weights=err, minlength=len(sizes))
+
+    def exact_state(self, mask) -> tuple[float, np.ndarray, np.ndarray]:
+        """Exact Phi of one subset (counted, recorded), its per-point error terms (n,) and the spline's
+        slopes at its knots (K, 4), for local search."""
+        mask = np.asarray(mask, dtype=bool)
+        if not (mask[0] and mask[-1]):
+            raise ValueError("a subset must keep the first and last point")
+        self._admit(1)
+        knots = np.flatnonzero(mask)
+        coefs, slopes = self._fit(knots, np.array([0]), np.array([knots.size - 1]))
+        piece = np.minimum(np.cumsum(mask) - 1, knots.size - 2)
+        errors = self._errors_at(coefs, knots, piece, np.arange(self.n))
+        phi = float(errors.sum() + self.weights.a_k * knots.size)
+        self._record(mask[None, :], np.array([phi]))
+        return phi, errors, slopes
+
+def _identity_rows(diag, upper, lower, rhs, rows, slopes) -> None:
+    """Replace rows of the stacked slope system by s[row] = slope (all channels)."""
+    for row, slope in zip(rows, slopes):
+        diag[row] = 1.0
+        upper[row] = 0.0
+        lower[row] = 0.0
+        rhs[:, row] = slope
