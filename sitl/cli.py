@@ -148,13 +148,11 @@ def build_server(args):
 
 
 def make_simulator(args):
-    import os
-
+    """The Simulator; ``--params`` is loaded by the server, after it has defined the SIM_LINK_* parameters."""
     from sitl.simulator import Simulator
 
-    params_file = args.params if args.params and os.path.exists(args.params) else None
     try:
-        return Simulator(args.scenario, vehicle=args.vehicle, seed=args.seed, dt=args.dt, params_file=params_file)
+        return Simulator(args.scenario, vehicle=args.vehicle, seed=args.seed, dt=args.dt)
     except InputError:
         raise
     except FileNotFoundError as exc:

@@ -160,7 +160,9 @@ def test_mavproxy_connects_fetches_params_and_lists_mission(start_sitl, tmp_path
     lat, lon = home.lat / 1e7, home.lon / 1e7
     _upload_mission(m, [(lat + 0.0005, lon, -5.0), (lat + 0.0005, lon + 0.0005, -8.0), (lat, lon, -3.0)])
     m.close()
+    # no ftp module: the SITL has no MAVLink FTP, and MAVProxy would wait for its timeout before PARAM_REQUEST_LIST
     cmd = [os.path.join(BIN, "mavproxy.py"), "--master", f"tcp:127.0.0.1:{port}", "--non-interactive",
+           "--default-modules", "param,wp,mode,cmdlong,misc,arm",
            "--source-system", "253", "--cmd", "wp list"]
     proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             stdin=subprocess.DEVNULL)

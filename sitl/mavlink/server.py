@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import selectors
 import time
 
@@ -78,6 +79,9 @@ class SitlServer:
         self.fault_seed = int(getattr(getattr(sim, "plant", None), "seed", 0) if fault_seed is None else fault_seed)
         self._cli_outages = tuple(link_outages)
         self._define_fault_params()
+        if params_file and os.path.exists(params_file):
+            for warning in sim.params.load(params_file):  # bad lines raise InputError (file:line: rule)
+                log.warning("%s", warning)
         self.fault_config = LinkFaultConfig.from_params(sim.params, self._cli_outages)
         sim.params.on_change(self._on_param_change)
         self._last_text: dict[str, float] = {}
