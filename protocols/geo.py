@@ -3,7 +3,7 @@
 Pure functions, no I/O. The local frame is North-East-Down with its origin at the home point; ``z`` is depth
 (positive down), so altitude is ``home_alt - z`` (ArduSub reports altitude negative below the surface).
 
-The scaling follows ArduPilot's ``Location`` class (a sphere of the WGS-84 equatorial radius, longitude
+The scaling follows ArduPilot's ``Location`` class (a sphere of ArduPilot's RADIUS_OF_EARTH 6378100 m, longitude
 scaled by the cosine of the home latitude), so positions agree with what ArduPilot tools compute over the
 few-kilometre extent of a survey site. Both functions take floats or numpy arrays (element-wise).
 """
@@ -17,7 +17,7 @@ import numpy as np
 from protocols.errors import InputError
 
 # Parameters (ArduPilot AP_Common/Location.h)
-EARTH_RADIUS_M = 6378137.0                                   # WGS-84 equatorial radius
+EARTH_RADIUS_M = 6378100.0                                   # ArduPilot RADIUS_OF_EARTH (AP_Math)
 METRES_PER_DEG_LAT = EARTH_RADIUS_M * math.pi / 180.0        # = LOCATION_SCALING_FACTOR * 1e7
 MIN_LONGITUDE_SCALE = 0.01                                   # ArduPilot clamps cos(lat) near the poles
 

@@ -475,8 +475,9 @@ class Autopilot:
         climb = (z - 500) / 500.0
         if abs(z - 500) > STICK_DEADZONE / 2:
             rate = climb * (cfg.WPNAV_SPEED_UP if climb > 0 else cfg.WPNAV_SPEED_DN) * 0.01
-            self._ref_vz = -rate
-            self._ref_depth = clamp(self._ref_depth - rate * dt, 0.0, self._depth_limit())
+            limit = self._depth_limit()
+            self._ref_depth = clamp(self._ref_depth - rate * dt, 0.0, limit)
+            self._ref_vz = -rate if 0.0 < self._ref_depth < limit else 0.0   # no feed-forward past a bound
         else:
             self._ref_vz = 0.0
         vmax = self._max_speed()

@@ -1,0 +1,123 @@
+"""Failsafes: GCS heartbeat loss (each FS_GCS_ENABLE action), depth envelope, leak, crash check; each with a
+STATUSTEXT naming the reason."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from protocols.ardusub import SubMode
+from sitl.autopilot.types import MAV_STATE_CRITICAL
+from tests.test_autopilot_support import DEPTH_MASK, armed_in, fly, make_sim, send_local
+
+
+def texts(sim):
+    return [t for _, t in sim.autopilot.drain_statustext()]
+
+
+def beat(sysid=255):
+    return lambda s: s.autopilot.gcs_heartbeat(s.time_s, sysid)
+
+
+@pytest.mark.parametrize("action, mode_after, armed_after, words", [
+    (1, SubMode.GUIDED, True, "warn"),
+    (2, SubMode.GUIDED, False, "disarm"),
+    (3, SubMode.ALT_HOLD, True, "depth hold"),
+    (4, SubMode.SURFACE, True, "surface"),
+])
+def test_gcs_heartbeat_loss_takes_the_configured_action(action, mode_after, armed_after, words):
+    sim = armed_in(make_sim(params={"FS_GCS_ENABLE": action}), SubMode.GUIDED)
+    fly(sim, 3.0, beat(), every=1.0)
+    texts(sim)
+    fly(sim, 4.5)                                               # last beat ~2 s ago + 4.5 s > 5 s
+    ap = sim.autopilot
+    assert ap.status().failsafe.gcs and ap.system_status == MAV_STATE_CRITICAL
+    assert ap.mode == mode_after and ap.armed == armed_after
+    said = texts(sim)
+    assert any("GCS heartbeat lost" in t and words in t for t in said), said
+    fly(sim, 1.0, beat(), every=0.5)                            # the station is back
+    assert not ap.status().failsafe.gcs and "GCS failsafe cleared" in texts(sim)
+
+
+def test_gcs_failsafe_needs_a_first_heartbeat_its_timeout_and_the_right_station():
+    sim = armed_in(make_sim(params={"SYSID_MYGCS": 200}), SubMode.GUIDED)
+    fly(sim, 10.0)                                              # never heard a station: no failsafe
+    assert not sim.autopilot.status().failsafe.gcs
+    fly(sim, 3.0, beat(sysid=1), every=0.5)                     # not the controlling station
+    fly(sim, 6.0)
+    assert not sim.autopilot.status().failsafe.gcs
+    fly(sim, 1.0, beat(sysid=200), every=0.5)
+    fly(sim, 4.0)
+    assert not sim.autopilot.status().failsafe.gcs              # 4 s < FS_GCS_TIMEOUT 5 s
+    fly(sim, 1.5)
+    assert sim.autopilot.status().failsafe.gcs and not sim.autopilot.armed   # default action: disarm
+
+
+def _dive_in_manual_until_failsafe(sim, limit_s=40.0):
+    while sim.time_s < limit_s and sim.autopilot.mode == SubMode.MANUAL:
+        fly(sim, 0.5, lambda s: s.autopilot.manual_control(s.time_s, 1000, 0, 0, 0))   # full ahead, stick down
+    assert sim.autopilot.mode != SubMode.MANUAL, "the depth failsafe never triggered"
+
+
+def test_max_depth_surfaces_by_default():
+    sim = armed_in(make_sim(z=10.0, u=1.5, params={"FS_DEPTH_MAX": 11.0}), SubMode.MANUAL)
+    _dive_in_manual_until_failsafe(sim)
+    ap = sim.autopilot
+    assert ap.status().failsafe.depth and ap.mode == SubMode.SURFACE and sim.plant.eta[2] > 11.0
+    assert any(t.startswith("Failsafe: depth") for t in texts(sim))
+    fly(sim, 40.0)
+    assert sim.plant.eta[2] < 1.0 and not ap.status().failsafe.depth
+    assert "Depth failsafe cleared" in texts(sim)
+
+
+def test_max_depth_can_hold_shallower_and_targets_stay_in_the_envelope():
+    sim = armed_in(make_sim(z=10.0, u=1.5, params={"FS_DEPTH_MAX": 11.0, "FS_DEPTH_ENABLE": 2}),
+                   SubMode.MANUAL)
+    _dive_in_manual_until_failsafe(sim)
+    ap = sim.autopilot
+    assert ap.mode == SubMode.ALT_HOLD and ap.armed and ap.status().failsafe.depth
+    rows = fly(sim, 40.0, lambda s: s.autopilot.manual_control(s.time_s, 0, 0, 0, 0))   # pilot pushes down
+    assert rows[-1, 3] < 11.0 and abs(rows[-1, 3] - 9.0) < 0.5   # max 11 - margin 2
+
+
+def test_leak_surfaces_and_warn_only_does_not():
+    sim = armed_in(make_sim(z=8.0, u=1.5), SubMode.GUIDED)
+    sim.plant.faults.leak = True
+    fly(sim, 0.1)
+    ap = sim.autopilot
+    assert ap.mode == SubMode.SURFACE and ap.status().failsafe.leak
+    assert "Leak Detected: surfacing" in texts(sim)
+    fly(sim, 60.0)
+    assert sim.plant.eta[2] < 0.5
+
+    sim = armed_in(make_sim(z=8.0, u=1.5, params={"FS_LEAK_ENABLE": 1}), SubMode.GUIDED)
+    sim.plant.faults.leak = True
+    fly(sim, 0.1)
+    assert sim.autopilot.mode == SubMode.GUIDED and "Leak Detected" in texts(sim)
+
+
+def test_crash_check_seabed_contact_disarms():
+    sim = armed_in(make_sim(z=8.0, u=1.5, seabed_depth=12.0), SubMode.GUIDED)
+    fly(sim, 40.0, lambda s: send_local(s, DEPTH_MASK, z=14.0, yaw=0.0) if s.autopilot.armed else None)
+    ap = sim.autopilot
+    assert not ap.armed and ap.status().failsafe.crash
+    assert "Crash: seabed contact, disarming" in texts(sim)
+
+
+def test_crash_check_attitude_error_with_a_jammed_stern_plane():
+    for setting, armed_after in ((2, False), (1, True)):
+        sim = armed_in(make_sim(z=30.0, u=1.5, params={"FS_CRASH_CHECK": setting}), SubMode.ALT_HOLD)
+        sim.plant.faults.stern_jammed_rad = math.radians(15.0)   # bow down, hard
+        fly(sim, 15.0)
+        ap = sim.autopilot
+        assert ap.status().failsafe.crash and ap.armed == armed_after
+        assert any(t.startswith("Crash: attitude error") for t in texts(sim))
+
+
+def test_crash_check_is_off_in_manual_for_attitude():
+    sim = armed_in(make_sim(z=30.0, u=1.5), SubMode.MANUAL)
+    sim.plant.faults.stern_jammed_rad = math.radians(15.0)
+    fly(sim, 8.0)
+    assert not sim.autopilot.status().failsafe.crash and sim.autopilot.armed

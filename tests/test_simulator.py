@@ -1,0 +1,87 @@
+"""Simulator API: clock, stepping order, scenarios, parameter file, determinism."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from protocols.ardusub import SubMode
+from protocols.errors import InputError
+from protocols.geo import DEFAULT_HOME
+from sitl.autopilot import Autopilot
+from sitl.params import ParameterStore
+from sitl.plant import Plant
+from sitl.sensors import SensorReadings
+from sitl.simulator import Simulator
+from tests.test_autopilot_support import VELOCITY_MASK, send_local
+
+
+def test_clock_and_stepping():
+    sim = Simulator("default")
+    assert isinstance(sim.plant, Plant) and isinstance(sim.autopilot, Autopilot)
+    assert isinstance(sim.params, ParameterStore) and sim.scenario.name == "default"
+    assert sim.time_s == 0.0 and sim.time_boot_ms == 0 and sim.dt == 0.02
+    assert isinstance(sim.sensors, SensorReadings) and sim.sensors.t == 0.0
+    sim.step()
+    assert sim.time_s == pytest.approx(0.02) and sim.sensors.t == pytest.approx(0.02)
+    sim.step(49)
+    assert sim.time_boot_ms == 1000
+    sim.run_for(2.5)
+    assert sim.time_boot_ms == 3500 and sim.sensors.t == pytest.approx(3.5)
+    with pytest.raises(ValueError):
+        sim.run_for(-1.0)
+    assert sim.home == DEFAULT_HOME
+
+
+def test_the_autopilot_sees_the_latest_sensors_between_steps():
+    sim = Simulator("default")
+    sim.step(3)
+    assert sim.autopilot._sensors is sim.sensors
+
+
+def test_disarmed_vehicle_gets_neutral_commands():
+    sim = Simulator("default")
+    sim.run_for(2.0)
+    assert np.allclose(sim.plant.actuators, 0.0)
+
+
+def test_vehicle_override_and_bad_scenario():
+    sim = Simulator("pool", vehicle="remus100", seed=4)
+    assert sim.plant.vehicle.name == "remus100"
+    with pytest.raises(InputError, match="no such scenario"):
+        Simulator("no_such_scenario")
+
+
+def test_params_file_is_loaded_at_start(tmp_path):
+    path = tmp_path / "sitl.parm"
+    path.write_text("HDG_KP,2.25\nFS_GCS_ENABLE,4\nSOMETHING_ELSE,1\n")
+    sim = Simulator("default", params_file=str(path))
+    assert sim.params.get("HDG_KP") == 2.25 and sim.autopilot.cfg.HDG_KP == 2.25
+    assert sim.params.get("FS_GCS_ENABLE") == 4
+    fresh = Simulator("default", params_file=str(tmp_path / "not_yet.parm"))   # created later by saves
+    assert fresh.params.get("HDG_KP") == 3.0
+    path.write_text("HDG_KP,lots\n")
+    with pytest.raises(InputError, match=r"sitl.parm:1: field 'HDG_KP'"):
+        Simulator("default", params_file=str(path))
+
+
+def _fly_pool(seed: int) -> np.ndarray:
+    sim = Simulator("pool", seed=seed)
+    ap = sim.autopilot
+    assert ap.arm(sim.time_s).accepted and ap.set_mode(sim.time_s, SubMode.GUIDED).accepted
+    out = []
+    for k in range(30):
+        send_local(sim, VELOCITY_MASK, vx=math.cos(k / 10.0), vy=math.sin(k / 10.0), vz=0.05)
+        sim.run_for(1.0)
+        out.append(np.concatenate([sim.plant.eta, sim.plant.nu, sim.plant.actuators]))
+    return np.array(out)
+
+
+def test_determinism_same_seed_same_inputs_same_trajectory():
+    a, b = _fly_pool(1), _fly_pool(1)
+    assert np.array_equal(a, b)
+    c = _fly_pool(2)                                   # the pool has sensor noise and turbulence
+    assert not np.array_equal(a, c)
+    assert np.abs(a[-1, :3] - c[-1, :3]).max() < 5.0   # ... but the same flight
