@@ -1,10 +1,11 @@
 """The SITL plant: vehicle + water + actuators + sensors + faults, integrated with fixed-step RK4.
 
-State integrated: eta = (x, y, z, phi, theta, psi) and the velocity relative to the water nu_r.
+State integrated: position, attitude as a unit quaternion (no Euler singularity; ``eta`` reports zyx
+Euler angles) and the velocity relative to the water nu_r.
 The water velocity v_c (current + plume + turbulence, NED) is sampled once per step at the vehicle's
 position and held over the step (zero-order hold); for a v_c constant in NED, nu_c = R^T v_c has
 d/dt nu_c = nu_c x omega, which is exactly what integrating nu_r with eta_dot = J(eta) nu_r + [v_c; 0]
-accounts for, so the over-ground velocity nu = nu_r + [R^T v_c; 0] (Fossen 2021, eq. 10.138). When v_c
+accounts for, so the over-ground velocity nu = nu_r + [R^T v_c; 0] (Fossen 2021, relative-velocity model). When v_c
 changes between steps nu_r stays continuous: a neutrally buoyant body is carried by the water's
 acceleration (Froude-Krylov plus added mass), it is the relative velocity that has inertia.
 
@@ -29,8 +30,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sitl.environment import Environment
-from sitl.sensors import SensorConfig, SensorReadings, Sensors
-from sitl.vehicle import VehicleModel, VehicleParams, load_vehicle, rk4_step, rotation_body_to_ned
+from sitl.sensors import SensorConfig, SensorReadings, Sensors, wrap_pi
+from sitl.vehicle import (VehicleModel, VehicleParams, euler_to_quaternion, load_vehicle, quaternion_to_euler,
+                          rk4_step, rotation_from_quaternion)
 
 log = logging.getLogger(__name__)
 
@@ -135,8 +137,19 @@ class Plant:
         self.environment.reset(self.seed)
         self.sensors.reset(self.seed)
         self._water = self.environment.water_velocity_tuple(eta[0], eta[1], eta[2], 0.0)
-        nu_r = self._relative(eta, nu, self._water)
-        self._s = np.array(eta + nu_r, dtype=np.float64)
+        self._set_state(eta, self._relative(eta, nu, self._water))
+
+    def _set_state(self, eta: list[float], nu_r: list[float]) -> None:
+        """State vector (position, unit quaternion, nu_r) from Euler eta; keeps eta as given (psi unwrapped)."""
+        self._s = np.array(eta[0:3] + list(euler_to_quaternion(eta[3], eta[4], eta[5])) + nu_r, dtype=np.float64)
+        self._eta = list(eta)
+
+    def _update_eta(self) -> None:
+        """Euler angles of the new quaternion, psi kept continuous across +-pi (turns are counted)."""
+        s = self._s.tolist()
+        phi, theta, psi = quaternion_to_euler(s[3], s[4], s[5], s[6])
+        previous = self._eta[5]
+        self._eta = [s[0], s[1], s[2], phi, theta, previous + wrap_pi(psi - previous)]
 
     @staticmethod
     def _relative(eta, nu, water) -> list[float]:
@@ -144,35 +157,41 @@ class Plant:
         uc, vc, wc = _water_in_body(eta[3], eta[4], eta[5], water)
         return [nu[0] - uc, nu[1] - vc, nu[2] - wc, nu[3], nu[4], nu[5]]
 
-    def _over_ground(self, s: list[float]) -> list[float]:
-        uc, vc, wc = _water_in_body(s[3], s[4], s[5], self._water)
-        return [s[6] + uc, s[7] + vc, s[8] + wc, s[9], s[10], s[11]]
+    def _over_ground(self) -> list[float]:
+        eta, nu_r = self._eta, self._s[7:13].tolist()
+        uc, vc, wc = _water_in_body(eta[3], eta[4], eta[5], self._water)
+        return [nu_r[0] + uc, nu_r[1] + vc, nu_r[2] + wc, nu_r[3], nu_r[4], nu_r[5]]
 
     @property
     def eta(self) -> np.ndarray:
-        return self._s[0:6].copy()
+        """(x, y, z, phi, theta, psi): NED position, z = depth; zyx Euler angles, psi continuous (unwrapped)."""
+        return np.array(self._eta)
 
     @eta.setter
     def eta(self, value) -> None:
-        nu = self.nu
+        nu = self._over_ground()
         eta = [float(v) for v in np.asarray(value, float).reshape(6)]
-        self._s = np.array(eta + self._relative(eta, nu, self._water), dtype=np.float64)
+        self._set_state(eta, self._relative(eta, nu, self._water))
 
     @property
     def nu(self) -> np.ndarray:
         """Body velocity over ground (u, v, w, p, q, r)."""
-        return np.array(self._over_ground(self._s.tolist()))
+        return np.array(self._over_ground())
 
     @nu.setter
     def nu(self, value) -> None:
-        eta = [float(v) for v in self._s[0:6]]
         nu = [float(v) for v in np.asarray(value, float).reshape(6)]
-        self._s = np.array(eta + self._relative(eta, nu, self._water), dtype=np.float64)
+        self._set_state(self._eta, self._relative(self._eta, nu, self._water))
 
     @property
     def nu_r(self) -> np.ndarray:
         """Body velocity relative to the water."""
-        return self._s[6:12].copy()
+        return self._s[7:13].copy()
+
+    @property
+    def quaternion(self) -> np.ndarray:
+        """Attitude as the integrated unit quaternion (eta, eps1, eps2, eps3)."""
+        return self._s[3:7].copy()
 
     @property
     def water_velocity_ned(self) -> np.ndarray:
@@ -186,7 +205,7 @@ class Plant:
 
     @property
     def altitude_m(self) -> float:
-        x, y, z = self._s[0:3].tolist()
+        x, y, z = self._eta[0:3]
         return self.environment.depth_of_seabed(x, y) - z
 
     @property
@@ -195,7 +214,7 @@ class Plant:
 
     @property
     def surfaced(self) -> bool:
-        return float(self._s[2]) < 0.5 * self.vehicle.diameter_m
+        return self._eta[2] < 0.5 * self.vehicle.diameter_m
 
     @property
     def weight_n(self) -> float:
@@ -203,7 +222,7 @@ class Plant:
 
     @property
     def speed_through_water_m_s(self) -> float:
-        return float(np.linalg.norm(self._s[6:9]))
+        return float(np.linalg.norm(self._s[7:10]))
 
     def kinetic_energy_relative_j(self) -> float:
         """1/2 nu_r^T M nu_r: kinetic energy of vehicle plus added mass relative to the water."""
@@ -235,7 +254,7 @@ class Plant:
         if self._next_fault < len(self.fault_schedule):
             self._apply_due_faults()
         s = self._s
-        x, y, z = s[0:3].tolist()
+        x, y, z = self._eta[0:3]
         dt = self.dt
         water = self.environment.water_velocity_tuple(x, y, z, self.t)
         self._water = water
@@ -252,26 +271,28 @@ class Plant:
                            water[0], water[1], water[2], W, dt, self._constants)
         self._steps += 1
         self.t = self._steps * dt
+        self._update_eta()
         if self.environment.seabed is not None:
             self._seabed_contact()
 
     def _seabed_contact(self) -> None:
         """The hull rests on the seabed: no sinking through it (inelastic, the hull may slide along it)."""
-        s = self._s.tolist()
-        floor = self.environment.depth_of_seabed(s[0], s[1]) - 0.5 * self.vehicle.diameter_m
-        if s[2] <= floor:
-            self._on_seabed = False
+        eta = self._eta
+        floor = self.environment.depth_of_seabed(eta[0], eta[1]) - 0.5 * self.vehicle.diameter_m
+        if eta[2] <= floor:
+            if eta[2] < floor - 0.1:                       # lifted off clearly: the next touch is news
+                self._on_seabed = False
             return
         if not self._on_seabed:
-            log.warning("t=%.2f s: hull hit the seabed at (%.1f, %.1f) depth %.2f m", self.t, s[0], s[1], floor)
+            log.warning("t=%.2f s: hull hit the seabed at (%.1f, %.1f) depth %.2f m", self.t, eta[0], eta[1], floor)
             self._on_seabed = True
-        R = rotation_body_to_ned(s[3], s[4], s[5])
-        v_ned = R @ np.array(self._over_ground(s)[0:3])
+        R = rotation_from_quaternion(*self._s[3:7].tolist())
+        v_ned = R @ np.array(self._over_ground()[0:3])
         v_ned[2] = min(v_ned[2], 0.0)
         rel = R.T @ (v_ned - np.asarray(self._water))
-        s[2] = floor
-        s[6:9] = rel.tolist()
-        self._s = np.array(s)
+        self._s[2] = floor
+        self._s[7:10] = rel
+        self._eta[2] = floor
 
     def run(self, command: ActuatorCommand, seconds: float) -> None:
         """Hold ``command`` for ``seconds`` (rounded to whole steps)."""
@@ -280,9 +301,9 @@ class Plant:
 
     # -- sensing --------------------------------------------------------------------------------------
     def sense(self) -> SensorReadings:
-        s = self._s.tolist()
-        return self.sensors.read(self.t, s[0:6], self._over_ground(s), self.altitude_m, self.faults.leak,
-                                 self.environment.temperature_c(s[0], s[1], s[2]), self.vehicle.rho_kg_m3,
+        eta = self._eta
+        return self.sensors.read(self.t, eta, self._over_ground(), self.altitude_m, self.faults.leak,
+                                 self.environment.temperature_c(eta[0], eta[1], eta[2]), self.vehicle.rho_kg_m3,
                                  self.vehicle.g_m_s2)
 
 

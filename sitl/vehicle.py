@@ -3,8 +3,8 @@
     eta_dot = J(eta) nu                                                   eq. (1)-(4)
     M nu_r_dot + C_RB(nu_r) nu_r + C_A(nu_r) nu_r + D(nu_r) nu_r + g(eta) = tau      eq. (1), (5)-(12)
 
-Every hydrodynamic term uses the velocity relative to the water nu_r = nu - nu_c (Fossen 2021, eq. 10.138;
-exact for an irrotational current that is constant in NED over a step). The vehicle is under-actuated
+Every hydrodynamic term uses the velocity relative to the water nu_r = nu - nu_c (Fossen 2021, the
+relative-velocity model; exact for an irrotational current that is constant in NED over a step). The vehicle is under-actuated
 (seed Properties III-IV): the propeller gives surge force X (and a small roll moment K), the tail rudder a
 sway force and yaw moment N, the stern planes a heave force and pitch moment M; there is no lateral thruster.
 
@@ -16,7 +16,10 @@ Reference implementation followed term by term: T. I. Fossen, PythonVehicleSimul
   and the lift coefficient is CL_alpha sin(a) cos(a): Fossen's CL_alpha a to first order, but zero for
   broadside flow (a = 90 deg), where a symmetric hull has no lift and cross-flow drag takes over;
 - the cross-flow strip integral is evaluated exactly (Fossen sums 21 strips) and, the hull being
-  axisymmetric, acts in the vertical plane (heave, pitch) as well as the horizontal one.
+  axisymmetric, acts in the vertical plane (heave, pitch) as well as the horizontal one;
+- the attitude is integrated as a unit quaternion (the same J(eta) of eqs. (2)-(4) in quaternion form,
+  Fossen 2021 Section 2.2.2) so a vehicle pitching through +-90 deg meets no Euler singularity; Euler
+  angles are reported.
 
 Sign conventions of the actuators (Fossen): positive rudder delta_r gives a positive yaw moment (turn to
 starboard, psi increasing); positive stern-plane delta_s gives a negative pitch moment (bow down, dive).
@@ -226,7 +229,7 @@ def skew(a) -> np.ndarray:
 
 
 def transform_h(r) -> np.ndarray:
-    """H(r) = [I S(r)^T; 0 I]: M_CO = H^T M_CG H (Fossen 2021 eq. 3.29, gnc.Hmtrx)."""
+    """H(r) = [I S(r)^T; 0 I]: M_CO = H^T M_CG H (Fossen 2021, Chapter 3; gnc.Hmtrx)."""
     h = np.identity(6)
     h[0:3, 3:6] = skew(r).T
     return h
@@ -238,7 +241,7 @@ def hoerner_cd_2d(beam: float, draft: float) -> float:
 
 
 def rotation_body_to_ned(phi: float, theta: float, psi: float) -> np.ndarray:
-    """R(Theta) zyx, eq. (3) / Fossen eq. 2.18 (gnc.Rzyx)."""
+    """R(Theta), zyx Euler angles, eq. (3) (Fossen 2021, Section 2.2.1; gnc.Rzyx)."""
     cphi, sphi, cth, sth, cpsi, spsi = (math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta),
                                         math.cos(psi), math.sin(psi))
     return np.array([
@@ -247,11 +250,37 @@ def rotation_body_to_ned(phi: float, theta: float, psi: float) -> np.ndarray:
         [-sth, cth * sphi, cth * cphi]])
 
 
+def euler_to_quaternion(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
+    """Unit quaternion (eta, eps1, eps2, eps3) of the zyx Euler angles (Fossen 2021, Section 2.2.2)."""
+    cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
+    cp, sp = math.cos(0.5 * theta), math.sin(0.5 * theta)
+    cy, sy = math.cos(0.5 * psi), math.sin(0.5 * psi)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+def quaternion_to_euler(e0: float, e1: float, e2: float, e3: float) -> tuple[float, float, float]:
+    """zyx Euler angles (phi, theta, psi) of a unit quaternion; psi and phi in [-pi, pi]."""
+    r20 = 2.0 * (e1 * e3 - e2 * e0)
+    phi = math.atan2(2.0 * (e2 * e3 + e1 * e0), 1.0 - 2.0 * (e1 * e1 + e2 * e2))
+    theta = -math.asin(max(-1.0, min(1.0, r20)))
+    psi = math.atan2(2.0 * (e1 * e2 + e3 * e0), 1.0 - 2.0 * (e2 * e2 + e3 * e3))
+    return phi, theta, psi
+
+
+def rotation_from_quaternion(e0: float, e1: float, e2: float, e3: float) -> np.ndarray:
+    """R(q), body to NED, of a unit quaternion (Fossen 2021, Section 2.2.2)."""
+    return np.array([
+        [1 - 2 * (e2 * e2 + e3 * e3), 2 * (e1 * e2 - e3 * e0), 2 * (e1 * e3 + e2 * e0)],
+        [2 * (e1 * e2 + e3 * e0), 1 - 2 * (e1 * e1 + e3 * e3), 2 * (e2 * e3 - e1 * e0)],
+        [2 * (e1 * e3 - e2 * e0), 2 * (e2 * e3 + e1 * e0), 1 - 2 * (e1 * e1 + e2 * e2)]])
+
+
 class VehicleModel:
     """The constant matrices of one vehicle and its equations of motion as a fast scalar function.
 
-    ``derivative(state, delta_r, delta_s, n_rpm, water_ned, weight_n)`` returns d/dt of the 12-state
-    (x, y, z, phi, theta, psi, u_r, v_r, w_r, p, q, r) for a water velocity held constant in NED.
+    ``derivative(state, delta_r, delta_s, n_rpm, water_ned, weight_n)`` returns d/dt of the 13-state
+    (x, y, z, q0, q1, q2, q3, u_r, v_r, w_r, p, q, r) for a water velocity held constant in NED.
     """
 
     def __init__(self, params: VehicleParams) -> None:
@@ -331,7 +360,7 @@ class VehicleModel:
 
     def derivative(self, state, delta_r: float, delta_s: float, n_rpm: float, water_ned=(0.0, 0.0, 0.0),
                    weight_n: float | None = None) -> np.ndarray:
-        """d/dt (x, y, z, phi, theta, psi, u_r, v_r, w_r, p, q, r) for water velocity held in NED."""
+        """d/dt (x, y, z, q0, q1, q2, q3, u_r, v_r, w_r, p, q, r) for water velocity held in NED."""
         W = self.params.weight_n if weight_n is None else weight_n
         return equations_of_motion(np.asarray(state, np.float64), float(delta_r), float(delta_s), float(n_rpm),
                                    float(water_ned[0]), float(water_ned[1]), float(water_ned[2]), float(W),
@@ -377,7 +406,8 @@ def _mat6_vec(m, offset, a0, a1, a2, a3, a4, a5, out):
 
 @njit(cache=True)
 def equations_of_motion(s, delta_r, delta_s, n_rpm, vn, ve, vd, W, c):
-    """eqs. (1)-(12): time derivative of (eta, nu_r) for actuators (delta_r, delta_s, n) and water (vn, ve, vd)."""
+    """eqs. (1)-(12): time derivative of s = (x, y, z, q0, q1, q2, q3, u_r, v_r, w_r, p, q, r) for actuators
+    (delta_r, delta_s, n) and water (vn, ve, vd); the attitude is a unit quaternion (see ``euler_to_quaternion``)."""
     half_length, B = c[1], c[2]                        # c[0] is rho, folded into the force constants
     xg, yg, zg, xb, yb, zb = c[3], c[4], c[5], c[6], c[7], c[8]
     CD_0, CL_alpha, k_induced, q_hull, k_cross = c[9], c[10], c[11], c[12], c[13]
@@ -388,22 +418,31 @@ def equations_of_motion(s, delta_r, delta_s, n_rpm, vn, ve, vd, W, c):
     d11, d22, d33, d44, d55, d66 = c[_D0], c[_D0 + 1], c[_D0 + 2], c[_D0 + 3], c[_D0 + 4], c[_D0 + 5]
     A11, A22, A33, A44, A55, A66 = c[_A0], c[_A0 + 1], c[_A0 + 2], c[_A0 + 3], c[_A0 + 4], c[_A0 + 5]
 
-    z, phi, theta, psi = s[2], s[3], s[4], s[5]
-    u, v, w, p, q, r = s[6], s[7], s[8], s[9], s[10], s[11]
+    z = s[2]
+    e0, e1, e2, e3 = s[3], s[4], s[5], s[6]                # unit quaternion (eta, eps1, eps2, eps3)
+    u, v, w, p, q, r = s[7], s[8], s[9], s[10], s[11], s[12]
     if z < half_d:      # breaking the surface: buoyancy of the submerged fraction (horizontal cylinder, linear)
         B = B * max(0.0, 0.5 + 0.5 * z / half_d)
-    cphi, sphi, cth, sth = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
-    cpsi, spsi = math.cos(psi), math.sin(psi)
-    out = np.empty(12)
-    # eq. (2)-(3): position rate = R(Theta) nu_r + water velocity (nu = nu_r + R^T v_c)
-    out[0] = cpsi * cth * u + (-spsi * cphi + cpsi * sth * sphi) * v + (spsi * sphi + cpsi * cphi * sth) * w + vn
-    out[1] = spsi * cth * u + (cpsi * cphi + sphi * sth * spsi) * v + (-cpsi * sphi + sth * spsi * cphi) * w + ve
-    out[2] = -sth * u + cth * sphi * v + cth * cphi * w + vd
-    # eq. (4) with Fossen's T(Theta) (eq. 2.29; the seed's printed J2 swaps phi and psi)
-    qs_rc = sphi * q + cphi * r
-    out[3] = p + qs_rc * sth / cth
-    out[4] = cphi * q - sphi * r
-    out[5] = qs_rc / cth
+    # eq. (3) as R(q) (Fossen 2021, Section 2.2.2): the same rotation without the Euler singularity
+    R00 = 1.0 - 2.0 * (e2 * e2 + e3 * e3)
+    R01 = 2.0 * (e1 * e2 - e3 * e0)
+    R02 = 2.0 * (e1 * e3 + e2 * e0)
+    R10 = 2.0 * (e1 * e2 + e3 * e0)
+    R11 = 1.0 - 2.0 * (e1 * e1 + e3 * e3)
+    R12 = 2.0 * (e2 * e3 - e1 * e0)
+    R20 = 2.0 * (e1 * e3 - e2 * e0)                        # = -sin(theta)
+    R21 = 2.0 * (e2 * e3 + e1 * e0)                        # = cos(theta) sin(phi)
+    R22 = 1.0 - 2.0 * (e1 * e1 + e2 * e2)                  # = cos(theta) cos(phi)
+    out = np.empty(13)
+    # eq. (2)-(3): position rate = R nu_r + water velocity (nu = nu_r + R^T v_c)
+    out[0] = R00 * u + R01 * v + R02 * w + vn
+    out[1] = R10 * u + R11 * v + R12 * w + ve
+    out[2] = R20 * u + R21 * v + R22 * w + vd
+    # eq. (4) as q_dot = T(q) omega, the quaternion form of J2 (Fossen 2021, Section 2.2.2)
+    out[3] = 0.5 * (-e1 * p - e2 * q - e3 * r)
+    out[4] = 0.5 * (e0 * p - e3 * q + e2 * r)
+    out[5] = 0.5 * (e3 * p + e0 * q - e1 * r)
+    out[6] = 0.5 * (-e2 * p + e1 * q + e0 * r)
 
     U_r2 = u * u + v * v + w * w
     U_r = math.sqrt(U_r2)
@@ -474,17 +513,17 @@ def equations_of_motion(s, delta_r, delta_s, n_rpm, vn, ve, vd, W, c):
     # eq. (12) restoring forces g(eta) from weight W and buoyancy B (gnc.gvect)
     WB = W - B
     gx, gy, gz = xg * W - xb * B, yg * W - yb * B, zg * W - zb * B
-    g0 = WB * sth
-    g1 = -WB * cth * sphi
-    g2 = -WB * cth * cphi
-    g3 = -gy * cth * cphi + gz * cth * sphi
-    g4 = gz * sth + gx * cth * cphi
-    g5 = -gx * cth * sphi - gy * sth
+    g0 = -WB * R20                                         # (W - B) sin(theta)
+    g1 = -WB * R21
+    g2 = -WB * R22
+    g3 = -gy * R22 + gz * R21
+    g4 = -gz * R20 + gx * R22
+    g5 = -gx * R21 + gy * R20
     # eq. (1): nu_r_dot = M^-1 (tau - C(nu_r) nu_r - D(nu_r) nu_r - g(eta))
     acc = np.empty(6)
     _mat6_vec(c, _MINV0, tX - c0 - g0, tY - c1 - g1, tZ - c2 - g2, tK - c3 - g3, tM - c4 - g4, tN - c5 - g5, acc)
     for i in range(6):
-        out[6 + i] = acc[i]
+        out[7 + i] = acc[i]
     return out
 
 
@@ -505,4 +544,8 @@ def rk4_step(s, act, rudder_cmd, stern_cmd, rpm_cmd, lag_half, lag_full, vn, ve,
     k4 = equations_of_motion(s + dt * k3, a_full[0], a_full[1], a_full[2], vn, ve, vd, W, c)
     for i in range(3):
         act[i] = a_full[i]
-    return s + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+    s_next = s + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+    norm = math.sqrt(s_next[3] ** 2 + s_next[4] ** 2 + s_next[5] ** 2 + s_next[6] ** 2)
+    for i in range(3, 7):
+        s_next[i] /= norm                                  # keep the quaternion on the unit sphere
+    return s_next

@@ -10,8 +10,8 @@ import pytest
 from protocols.errors import InputError
 from sitl.environment import Current, Environment, FlatSeabed, VentPlume
 from sitl.plant import ActuatorCommand, Plant
-from sitl.vehicle import (VehicleModel, hoerner_cd_2d, load_vehicle, rotation_body_to_ned, skew, transform_h,
-                          with_changes)
+from sitl.vehicle import (VehicleModel, euler_to_quaternion, hoerner_cd_2d, load_vehicle, quaternion_to_euler,
+                          rotation_body_to_ned, rotation_from_quaternion, skew, transform_h, with_changes)
 
 FULL_RPM = 1525.0
 
@@ -132,9 +132,37 @@ def test_scalar_equations_match_fossen_matrix_form(remus):
         n = rng.uniform(100, 1525)
         water = rng.uniform(-0.3, 0.3, 3)
         W = remus.weight_n + rng.uniform(-2, 2)
-        ours = model.derivative(state, dr, ds, n, water, W)
         ref = _reference_derivative(model, state, dr, ds, n, water, W)
-        assert np.allclose(ours, ref, rtol=1e-5, atol=1e-7), (ours - ref)
+        quaternion = euler_to_quaternion(*state[3:6])
+        ours = model.derivative(np.concatenate([state[:3], quaternion, state[6:]]), dr, ds, n, water, W)
+        assert np.allclose(ours[:3], ref[:3], rtol=1e-9, atol=1e-12)                  # eq. (2)-(3)
+        assert np.allclose(ours[7:], ref[6:], rtol=1e-5, atol=1e-7), (ours[7:] - ref[6:])   # eq. (1), (5)-(12)
+        h = 1e-6                                                   # eq. (4): q_dot is d/dt q(Theta(t))
+        q_rate = (np.array(euler_to_quaternion(*(state[3:6] + h * ref[3:6])))
+                  - np.array(euler_to_quaternion(*(state[3:6] - h * ref[3:6])))) / (2 * h)
+        assert np.allclose(ours[3:7], q_rate, atol=1e-7)
+
+
+def test_quaternion_and_euler_attitudes_agree():
+    rng = np.random.default_rng(8)
+    for phi, theta, psi in rng.uniform([-3.1, -1.5, -3.1], [3.1, 1.5, 3.1], (50, 3)):
+        q = euler_to_quaternion(phi, theta, psi)
+        assert np.linalg.norm(q) == pytest.approx(1.0)
+        assert np.allclose(rotation_from_quaternion(*q), rotation_body_to_ned(phi, theta, psi), atol=1e-12)
+        assert np.allclose(quaternion_to_euler(*q), (phi, theta, psi), atol=1e-9)
+
+
+def test_pitching_through_the_vertical_stays_regular(remus):
+    """Full stern planes at full speed loop the vehicle through theta = -90 deg (Euler singularity)."""
+    plant = Plant(remus, deep_water(), eta0=at_depth(60.0))
+    plant.run(ActuatorCommand(rpm=FULL_RPM), 10.0)
+    pitch = []
+    for _ in range(4000):
+        plant.step(ActuatorCommand(stern_rad=remus.max_stern_rad, rpm=FULL_RPM))
+        pitch.append(plant.eta[4])
+        assert np.all(np.isfinite(plant.eta)) and np.linalg.norm(plant.quaternion) == pytest.approx(1.0)
+    assert min(pitch) < math.radians(-80.0)
+    assert 0.5 < plant.speed_through_water_m_s < 2.7                # still flying, no blow-up
 
 
 # ---- validation runs -------------------------------------------------------------------------------------

@@ -11,6 +11,7 @@ section; this script rewrites only the block between the physics markers of the 
 from __future__ import annotations
 
 import gc
+import logging
 import os
 import platform
 import subprocess
@@ -155,6 +156,7 @@ def write_results(section: str, path: Path = RESULTS) -> None:
 
 
 def main() -> int:
+    logging.getLogger("sitl").setLevel(logging.ERROR)     # the manoeuvres bump the seabed; keep output clean
     r = bench_physics()
     for key, value in r.items():
         print(f"{key:32s} {value:,.2f}" if isinstance(value, float) else f"{key:32s} {value}")
