@@ -3,6 +3,7 @@ pymavlink's mavutil, MAVProxy and MAVSDK (4.x native binding)."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import socket
@@ -250,6 +251,8 @@ def test_mavsdk_telemetry_arm_and_mission_download(start_sitl):
     (["--link-outage", "5"], "--link-outage"),
     (["--link-loss", "150"], "--link-loss"),
     (["--signing-key-file", "/nonexistent/key"], "/nonexistent/key"),
+    (["--scenario", "no_such_scenario"], "no such scenario"),
+    (["--instance", "-1"], "--instance"),
 ])
 def test_cli_mistakes_get_one_line_and_exit_2(args, expected):
     proc = subprocess.run([sys.executable, "-m", "sitl", "--listen", f"tcp:127.0.0.1:{free_port()}", *args],
@@ -257,6 +260,35 @@ def test_cli_mistakes_get_one_line_and_exit_2(args, expected):
     assert proc.returncode == 2, proc.stderr
     err = [ln for ln in proc.stderr.splitlines() if ln.startswith("ventnav-sitl:")]
     assert len(err) == 1 and expected in err[0] and "Traceback" not in proc.stderr
+
+
+def test_signing_key_file_passphrase_rejects_unsigned_and_accepts_signed(start_sitl, tmp_path):
+    key_file = tmp_path / "sitl.key"
+    key_file.write_text("hydrothermal vents\n")  # a passphrase: key = sha256, as MAVProxy's `signing setup`
+    port = start_sitl("--speed", "1", "--signing-key-file", str(key_file))
+    m = _connect(port)  # heartbeats are accepted unsigned, and ours are signed
+    try:
+        assert m.messages["HEARTBEAT"].get_signed() is False  # no key on our side yet: cannot verify
+        m.arducopter_arm()
+        with pytest.raises(AssertionError):
+            _ack(m, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, timeout=1.5)
+        m.setup_signing(hashlib.sha256(b"hydrothermal vents").digest(), sign_outgoing=True)
+        m.arducopter_arm()
+        assert _ack(m, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM).result == 0
+        hb = _recv(m, "HEARTBEAT", cond=lambda h: h.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        assert hb.get_signed()
+    finally:
+        m.close()
+
+
+def test_link_outage_from_the_command_line(start_sitl):
+    port = start_sitl("--speed", "1", "--link-outage", "0:1.5", "--link-delay-ms", "100")
+    m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255)
+    try:
+        first = m.recv_match(type=["ATTITUDE", "GLOBAL_POSITION_INT", "SYSTEM_TIME"], blocking=True, timeout=10)
+        assert first is not None and first.time_boot_ms >= 1500  # nothing sent inside the outage window
+    finally:
+        m.close()
 
 
 def test_cli_busy_port_is_a_one_line_error(start_sitl):

@@ -199,6 +199,49 @@ def test_guided_setpoints_reach_the_autopilot_and_bad_ones_are_rejected(server):
     assert server.rejections >= 4
 
 
+def test_command_int_and_reposition(server):
+    c = Client(server)
+    c.heartbeat()
+    c.send(mavlink2.MAVLink_command_int_message(1, 1, 0, 400, 0, 0, 1, 0, 0, 0, 0, 0, 0))
+    assert c.ack(400).result == 0 and server.autopilot.armed
+    lat, lon, _ = server.sim.home
+    repo = mavlink2.MAVLink_command_int_message(1, 1, mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 192, 0, 0, -1,
+                                                0, 0, 0, int((lat + 0.001) * 1e7), int(lon * 1e7), -5.0)
+    c.send(repo)
+    assert c.ack(192).result == mavlink2.MAV_RESULT_DENIED  # not GUIDED and no change-mode flag
+    repo.param2 = mavlink2.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+    c.send(repo)
+    assert c.ack(192).result == 0 and int(server.autopilot.mode) == 4
+    c.step()
+    target = server.autopilot.status().position_target
+    assert target is not None and target.x == pytest.approx(111.2, rel=0.02)  # 0.001 deg north
+
+
+def test_tcp_out_endpoint_connects_to_a_server():
+    import socket as so
+
+    listener = so.socket()
+    listener.bind(("127.0.0.1", 0))
+    listener.listen(1)
+    port = listener.getsockname()[1]
+    srv = make_server(out=[EndpointSpec("tcpout", "127.0.0.1", port)])
+    try:
+        srv.open()
+        listener.settimeout(5)
+        conn, _ = listener.accept()
+        conn.settimeout(5)
+        for _ in range(60):
+            srv.step_once()
+            srv.poll(0)
+        dec = mavlink2.MAVLink(None)
+        msgs = dec.parse_buffer(conn.recv(65536)) or []
+        assert "HEARTBEAT" in {m.get_type() for m in msgs}
+        conn.close()
+    finally:
+        srv.close()
+        listener.close()
+
+
 def test_messages_for_another_system_are_ignored(server):
     c = Client(server)
     c.send(mavlink2.MAVLink_command_long_message(42, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))

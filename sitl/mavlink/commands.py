@@ -26,6 +26,7 @@ REASON_OUT_OF_RANGE = 2
 REASON_REFUSED = 3
 REASON_NO_MESSAGE = 4
 
+REPOSITION_TYPE_MASK = 0b1101_1111_1000  # position only: velocity, acceleration, yaw and yaw rate ignored
 ARM_FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: arm/disarm regardless of checks
 
 ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
@@ -95,6 +96,7 @@ class CommandHandler:
             mavlink2.MAV_CMD_NAV_LOITER_UNLIM: self.nav_loiter_unlim,
             mavlink2.MAV_CMD_DO_FLIGHTTERMINATION: self.flight_termination,
             mavlink2.MAV_CMD_DO_CHANGE_SPEED: self.change_speed,
+            mavlink2.MAV_CMD_DO_REPOSITION: self.reposition,
         }
 
     def execute(self, link, msg) -> None:
@@ -165,6 +167,29 @@ class CommandHandler:
         if not cmd.params[1] > 0.0:  # ArduSub: target speed must be larger than zero
             return Outcome(DENIED, REASON_OUT_OF_RANGE, "speed must be > 0")
         return _from_result(change(self.server.now, int(cmd.params[0]), cmd.params[1]))
+
+    def reposition(self, link, cmd: Command) -> Outcome:
+        """ArduSub's DO_REPOSITION: go to (lat, lon, alt) in GUIDED; switch to GUIDED only if flag 1 is set."""
+        bad = _need_finite(cmd, 1, 4, 5, 6)
+        if bad:
+            return bad
+        lat, lon = cmd.params[4], cmd.params[5]
+        if cmd.is_int:
+            lat, lon = lat / 1e7, lon / 1e7
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            return Outcome(DENIED, REASON_OUT_OF_RANGE, "lat/lon out of range")
+        frame = cmd.frame if cmd.frame is not None else mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT
+        ap, now = self.server.autopilot, self.server.now
+        change_mode = int(cmd.params[1]) & mavlink2.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+        if int(ap.mode) != SubMode.GUIDED:
+            if not change_mode:
+                return Outcome(DENIED, REASON_REFUSED, "not in GUIDED and change-mode flag not set")
+            switched = ap.set_mode(now, SubMode.GUIDED)
+            if not switched.accepted:
+                return _from_result(switched)
+        return _from_result(ap.set_position_target_global(
+            now, type_mask=REPOSITION_TYPE_MASK, frame=frame, lat_deg=lat, lon_deg=lon, alt_m=cmd.params[6],
+            vx=0.0, vy=0.0, vz=0.0, afx=0.0, afy=0.0, afz=0.0, yaw=0.0, yaw_rate=0.0))
 
     def set_mission_current(self, link, cmd: Command) -> Outcome:
         bad = _need_finite(cmd, 0)
