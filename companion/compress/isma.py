@@ -114,9 +114,7 @@ class ISMA(Optimizer):
     def _inner_step(self, problem, enc, rng, k, it, max_iter, elite, elite_fit, worst_fit, last_fit, mu, sigma):
         p = self.p
         n_o, D = elite.shape
-        x = sample_truncated_gaussian(rng, mu, sigma)
-        x_a = sample_truncated_gaussian(rng, mu, sigma)
-        x_b = sample_truncated_gaussian(rng, mu, sigma)
+        x, x_a, x_b = sample_truncated_gaussian(rng, mu, sigma, count=3)
         a, b = sma_a(it, max_iter), sma_b(it, max_iter)
         weight = sma_weights(last_fit, elite_fit, worst_fit, rng, rng.random(n_o) < p.wig)  # eq. (32)
         prob = np.tanh(np.abs(last_fit - elite_fit))  # eq. (20)

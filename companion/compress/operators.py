@@ -32,12 +32,14 @@ def levy_steps(rng: np.random.Generator, shape, beta: float = LEVY_BETA) -> np.n
     return u / np.abs(v) ** (1 / beta)
 
 
-def sample_truncated_gaussian(rng: np.random.Generator, mu: np.ndarray, sigma: np.ndarray) -> np.ndarray:
-    """One draw per element from N(mu, sigma^2) truncated to [-1, 1], by the inverse of eq. (29)."""
+def sample_truncated_gaussian(rng: np.random.Generator, mu: np.ndarray, sigma: np.ndarray,
+                              count: int | None = None) -> np.ndarray:
+    """Draws from N(mu, sigma^2) truncated to [-1, 1], by the inverse of eq. (29): one per element, or
+    ``count`` per element (shape (count, *mu.shape)) sharing the erf terms."""
     s = SQRT2 * sigma
     lo = erf((mu + 1.0) / s)  # erf((mu+1)/(sqrt2 delta)) in eq. (29)
     span = lo + erf((1.0 - mu) / s)  # denominator of eq. (29)
-    u = rng.random(mu.shape)
+    u = rng.random(np.shape(mu) if count is None else (count, *np.shape(mu)))
     x = mu + s * erfinv(np.clip(u * span - lo, -1 + 1e-15, 1 - 1e-15))
     return np.clip(x, -1.0, 1.0)
 

@@ -1,0 +1,154 @@
+"""Every optimizer: deterministic for a seed, within its budget, always a valid subset."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.compress import METHODS, CompressionProblem, compress, make_optimizer
+from companion.compress.encoding import KeyEncoding
+from companion.compress.operators import (
+    levy_steps,
+    sample_truncated_gaussian,
+    update_perturbation_vector,
+)
+from companion.compress.testroutes import figure_eight_route, lawnmower_route, random_smooth_route
+from protocols.route import route_from_arrays
+
+SMALL_BUDGET = 600
+
+
+@pytest.fixture(scope="module")
+def route():
+    return lawnmower_route(90, seed=2, legs=3, leg_length=20, spacing=6)
+
+
+def assert_valid(result, n):
+    idx = np.asarray(result.indices)
+    assert idx[0] == 0 and idx[-1] == n - 1
+    assert np.all(np.diff(idx) > 0)
+    assert result.K == idx.size
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_seeded_valid_and_within_budget(route, method):
+    kw = {"time_limit": 0.3} if method == "auto" else {}
+    a = compress(route, method, seed=7, budget=SMALL_BUDGET, **kw)
+    assert_valid(a, route.n)
+    assert a.evaluations <= SMALL_BUDGET
+    problem = CompressionProblem.from_route(route)
+    assert problem.objective_unbudgeted(problem.mask_from_indices(a.indices)[None])[0] == pytest.approx(a.objective)
+    if method != "auto":  # auto stops on the clock, so only its budget-bound runs repeat exactly
+        b = compress(route, method, seed=7, budget=SMALL_BUDGET)
+        np.testing.assert_array_equal(a.indices, b.indices)
+        assert a.objective == b.objective and a.evaluations == b.evaluations
+
+
+@pytest.mark.parametrize("method", ["isma", "sma", "pso", "afsa", "ccs"])
+def test_different_seeds_explore_differently(route, method):
+    a = compress(route, method, seed=1, budget=300)
+    b = compress(route, method, seed=2, budget=300)
+    assert a.history != b.history
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_a_budget_of_one_still_gives_a_valid_subset(route, method):
+    result = compress(route, method, seed=0, budget=1)
+    assert_valid(result, route.n)
+    assert result.evaluations == 1
+
+
+def test_history_is_monotone_and_ends_at_the_result(route):
+    result = compress(route, "pso", seed=3, budget=900)
+    phis = [phi for _, phi in result.history]
+    assert phis == sorted(phis, reverse=True)
+    assert phis[-1] == result.objective
+
+
+def test_deterministic_methods_beat_metaheuristics_at_equal_budget(route):
+    """The brief's anchor: simple deterministic search wins by a wide margin."""
+    local = compress(route, "local")
+    sma = compress(route, "sma", seed=0, budget=max(local.evaluations, 2000))
+    assert local.objective < sma.objective
+
+
+def test_auto_not_worse_than_its_own_start(route):
+    local = compress(route, "local")
+    auto = compress(route, "auto", seed=0, time_limit=0.5)
+    assert auto.objective <= local.objective + 1e-12
+
+
+def test_auto_on_a_four_point_route():
+    t = np.array([0.0, 1.0, 2.5, 4.0])
+    r = route_from_arrays(t, t * 0.4, np.zeros(4), np.full(4, 5.0), np.zeros(4))
+    result = compress(r, "auto", time_limit=0.2)
+    assert_valid(result, 4)
+
+
+def test_unknown_method_and_parameter():
+    with pytest.raises(ValueError, match="unknown method"):
+        make_optimizer("simplex")
+    with pytest.raises(TypeError):
+        make_optimizer("isma", colour="red")
+
+
+def test_isma_paper_schedule_is_the_default_budget(route):
+    opt = make_optimizer("isma")
+    problem = CompressionProblem.from_route(route)
+    assert opt.default_budget(problem) == 20 * 10 * (500 + 1)
+
+
+def test_progress_callback_reports_fractions(route):
+    seen = []
+    compress(route, "sma", seed=0, budget=300, progress=lambda f, best: seen.append((f, best)))
+    assert seen and all(0 <= f <= 1 for f, _ in seen)
+    assert seen[-1][0] == pytest.approx(1.0)
+
+
+# --- encoding and operators ---------------------------------------------------------------------
+@settings(max_examples=50, deadline=None)
+@given(n=st.integers(4, 300), seed=st.integers(0, 2**32 - 1), batch=st.integers(1, 6))
+def test_property_decoding_always_gives_valid_subsets_of_size_k(n, seed, batch):
+    rng = np.random.default_rng(seed)
+    enc = KeyEncoding(n)
+    X = rng.uniform(-1.5, 1.5, (batch, enc.dim))  # out-of-range components are clipped
+    masks = enc.masks(X)
+    k = enc.k_of(X[:, 0])
+    assert masks[:, 0].all() and masks[:, -1].all()
+    np.testing.assert_array_equal(masks.sum(axis=1), np.clip(k, 2, n))
+    assert np.all((k >= enc.k_min) & (k <= n))
+
+
+def test_truncated_gaussian_stays_in_range_and_follows_the_pv():
+    rng = np.random.default_rng(0)
+    mu = np.full(20000, 0.3)
+    narrow = sample_truncated_gaussian(rng, mu, np.full(20000, 0.1))
+    assert narrow.min() >= -1 and narrow.max() <= 1
+    assert narrow.mean() == pytest.approx(0.3, abs=0.01) and narrow.std() == pytest.approx(0.1, rel=0.05)
+    wide = sample_truncated_gaussian(rng, np.zeros(20000), np.full(20000, 30.0))
+    assert wide.std() == pytest.approx(2 / np.sqrt(12), rel=0.05)  # almost uniform on [-1, 1]
+
+
+def test_pv_moves_towards_the_winner():
+    mu, sigma = np.zeros(3), np.full(3, 0.5)
+    winner, loser = np.array([1.0, -1.0, 0.0]), np.zeros(3)
+    mu2, sigma2 = update_perturbation_vector(mu, sigma, winner, loser, 200.0)
+    np.testing.assert_allclose(mu2, [0.005, -0.005, 0.0])
+    assert np.all(sigma2 > 0)
+
+
+def test_levy_steps_are_heavy_tailed():
+    steps = levy_steps(np.random.default_rng(0), 100_000)
+    assert np.isfinite(steps).all()
+    q50, q999 = np.quantile(np.abs(steps), [0.5, 0.999])
+    assert q999 / q50 > 50  # a Gaussian would give ~5
+
+
+def test_auto_compresses_unseen_routes_well():
+    for r in (figure_eight_route(150, seed=5), random_smooth_route(120, seed=6)):
+        local = compress(r, "local")
+        auto = compress(r, "auto", time_limit=0.3)
+        everything = r.n * 5e-4
+        assert auto.objective <= local.objective < everything
