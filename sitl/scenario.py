@@ -17,6 +17,7 @@ Units are in the key names; angles in degrees clockwise from north (edges), radi
     [sensors.dvl] sd_m_s, bias_m_s, max_altitude_m      [sensors.altitude] sd_m, bias_m
     [sensors.nav] sd_m, bias_m, drift_m_sqrt_s          [sensors.temperature] sd_c, bias_c
     [[faults]]    at_s, kind = propeller_failure | rudder_jam | stern_jam | leak | clear; angle_deg; rate_kg_s
+    [origin]      lat_deg, lon_deg [, alt_m]: geodetic origin of the NED frame (the SITL's home)
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ class Scenario:
     nu0: np.ndarray
     sensor_config: SensorConfig
     faults: tuple[FaultEvent, ...] = field(default_factory=tuple)
+    origin: tuple[float, float, float] | None = None      # (lat, lon, alt) of the NED origin, if given
 
     def make_plant(self, vehicle: VehicleParams | None = None) -> Plant:
         """A Plant at the scenario's start, with its water, sensors and fault schedule."""
@@ -92,11 +94,23 @@ def scenario_from_table(root: ConfigTable) -> Scenario:
     eta0, nu0 = _initial(root.table("initial"))
     sensors = _sensor_config(root.table("sensors"))
     faults = tuple(_fault(t) for t in root.tables("faults"))
+    origin = _origin(root.table("origin"))
     root.finish()
     environment = Environment(current=current, plume=plume, turbulence=turbulence, seabed=seabed,
                               water_temperature_c=water_temp)
     log.debug("scenario %s from %s", name, root.source)
-    return Scenario(name, description, root.source, vehicle, seed, dt, environment, eta0, nu0, sensors, faults)
+    return Scenario(name, description, root.source, vehicle, seed, dt, environment, eta0, nu0, sensors, faults,
+                    origin)
+
+
+def _origin(table: ConfigTable | None) -> tuple[float, float, float] | None:
+    if table is None:
+        return None
+    origin = (table.number("lat_deg", minimum=-90.0, maximum=90.0), table.number("lon_deg", minimum=-180.0,
+                                                                                maximum=180.0),
+              table.number("alt_m", 0.0))
+    table.finish()
+    return origin
 
 
 def _seabed(table: ConfigTable | None):

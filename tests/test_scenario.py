@@ -7,10 +7,13 @@ import textwrap
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from protocols.errors import InputError
 from sitl.plant import ActuatorCommand
-from sitl.scenario import builtin_route_start, load_scenario, scenario_names
+from sitl.config_file import parse_toml_text
+from sitl.scenario import builtin_route_start, load_scenario, scenario_from_table, scenario_names
 
 
 def test_every_builtin_scenario_loads_and_runs():
@@ -46,6 +49,10 @@ def test_default_starts_at_the_first_point_of_the_builtin_route():
     assert 1.0 < plant.altitude_m < 3.0                                       # released ~2 m above the slope
     assert scenario.environment.turbulence is None
     assert scenario.sensor_config.depth.sd == 0.0
+    from protocols.mission_config import parse_mission_toml
+    from importlib.resources import files
+    mission = parse_mission_toml(files("protocols.data").joinpath("hydrothermal_mission.toml").read_text())
+    assert scenario.origin[:2] == pytest.approx((mission.origin.lat, mission.origin.lon))
 
 
 def test_fault_schedule_from_file_reaches_the_plant():
@@ -136,6 +143,7 @@ BAD = [  # (replace this, with that, expected field, words in the rule)
     ("z_m = 3.0", "z_m = -3.0", "initial.z_m", ">= 0"),
     ("speed_m_s = 0.2", "speed_m_s = 0.2\ntilt_deg = 95.0", "plume.tilt_deg", "<= 60"),
     ("name = \"custom\"", "name = \"custom", None, "TOML syntax error"),
+    ("seed = 5", "seed = 5\n[origin]\nlat_deg = 95.0\nlon_deg = 0.0", "origin.lat_deg", "<= 90"),
 ]
 
 
@@ -169,3 +177,49 @@ def test_unknown_scenario_name_and_missing_file():
         load_scenario("atlantis")
     with pytest.raises(InputError, match="file not found"):
         load_scenario("/nonexistent/dir/x.toml")
+
+
+# ---- fuzz: any text is a Scenario or one InputError, never a crash ------------------------------------------
+
+_TOML_VALUES = st.one_of(
+    st.integers(-10 ** 6, 10 ** 6).map(str), st.floats(allow_nan=True, allow_infinity=True).map(
+        lambda f: "nan" if f != f else ("inf" if f == float("inf") else ("-inf" if f == float("-inf") else repr(f)))),
+    st.booleans().map(lambda b: "true" if b else "false"), st.text(max_size=8).map(lambda t: '"' + t.replace("\\", "").replace('"', "") + '"'),
+    st.lists(st.integers(-5, 5), max_size=4).map(str), st.just("{ a = 1 }"), st.text(max_size=6))
+_LINES = GOOD.splitlines()
+_VALUE_LINES = [i for i, line in enumerate(_LINES) if "=" in line]
+
+
+def _check_text(text: str) -> None:
+    try:
+        scenario = scenario_from_table(parse_toml_text(text, "fuzz.toml"))
+    except InputError as e:
+        assert "\n" not in str(e) and str(e).startswith("fuzz.toml")
+    else:
+        assert scenario.dt > 0 and np.all(np.isfinite(scenario.eta0))
+
+
+@st.composite
+def _mutated(draw):
+    lines = list(_LINES)
+    for _ in range(draw(st.integers(1, 3))):
+        i = draw(st.sampled_from(_VALUE_LINES))
+        key = lines[i].split("=", 1)[0]
+        lines[i] = f"{key}= {draw(_TOML_VALUES)}"
+    if draw(st.booleans()):
+        lines.insert(draw(st.integers(0, len(lines))), draw(st.sampled_from(
+            ["[plume]", "[[faults]]", "bogus = 1", "[sensors.depth]", "[current]", "kind = \"leak\"", "x_m = 1e400"])))
+    return "\n".join(lines) + "\n"
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_mutated())
+def test_fuzz_mutated_scenario_short(text):
+    _check_text(text)
+
+
+@pytest.mark.slow
+@settings(max_examples=3000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.one_of(_mutated(), st.text(max_size=300)))
+def test_fuzz_mutated_and_random_scenario_text_long(text):
+    _check_text(text)

@@ -441,3 +441,34 @@ def test_vehicle_file_errors_are_one_line(tmp_path, remus):
         load_vehicle(str(missing))
     with pytest.raises(InputError, match="file not found"):
         load_vehicle(str(tmp_path / "nope.toml"))
+
+
+# ---- soak: random manoeuvres keep the state physical ---------------------------------------------------
+
+def _soak(scenario_name: str, seconds: float, seed: int) -> None:
+    from sitl.scenario import load_scenario
+    plant = load_scenario(scenario_name).make_plant()
+    rng = np.random.default_rng(seed)
+    lim = plant.vehicle.max_fin_rad
+    while plant.t < seconds:
+        command = ActuatorCommand(*rng.uniform(-1.5 * lim, 1.5 * lim, 2), rng.uniform(-400.0, 1700.0))
+        for _ in range(int(rng.integers(50, 1500))):
+            plant.step(command)
+        reading = plant.sense()
+        assert np.all(np.isfinite(plant.eta)) and np.all(np.isfinite(plant.nu))
+        assert abs(np.linalg.norm(plant.quaternion) - 1.0) < 1e-9
+        assert plant.speed_through_water_m_s < 3.2                 # nothing outruns the propeller
+        assert plant.eta[2] > -plant.vehicle.diameter_m             # floats at most, never flies
+        assert plant.altitude_m > 0.5 * plant.vehicle.diameter_m - 1e-6   # never below the seabed
+        assert math.isfinite(reading.depth_m)
+
+
+@pytest.mark.parametrize("scenario_name", ["open_water", "pool"])
+def test_soak_random_manoeuvres_short(scenario_name):
+    _soak(scenario_name, 600.0, seed=1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario_name", ["open_water", "pool", "layered_current"])
+def test_soak_random_manoeuvres_six_hours(scenario_name):
+    _soak(scenario_name, 6 * 3600.0, seed=2)
