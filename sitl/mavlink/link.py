@@ -89,6 +89,7 @@ class Link:
         self.peer_sysid: int | None = None
         self.peer_compid: int | None = None
         self.closed = False
+        self.streams = None  # the server's StreamScheduler for this peer
         self._rx = bytearray()
         self.set_faults(self.faults)
         self.apply_signing()

@@ -67,7 +67,6 @@ class SitlServer:
         self.selector = selectors.DefaultSelector()
         self.transports: list[Transport] = []
         self._attached: list[Link] = []
-        self._streams: dict[int, StreamScheduler] = {}
         self._link_counter = 0
         self.signing = SigningPolicy(signing_key)
         self.signing_key_path = signing_key_path
@@ -113,7 +112,7 @@ class SitlServer:
         self._link_counter += 1
         link = Link(name, write, self.sysid, link_id=self._link_counter, stream=stream, signing=self.signing,
                     faults=self.fault_config, fault_seed=self.fault_seed)
-        self._streams[id(link)] = StreamScheduler()
+        link.streams = StreamScheduler()
         return link
 
     def attach_link(self, name: str, write, stream: bool = True) -> Link:
@@ -157,8 +156,9 @@ class SitlServer:
         out.extend(lk for lk in self._attached if not lk.closed)
         return out
 
-    def streams_for(self, link: Link) -> StreamScheduler:
-        return self._streams.setdefault(id(link), StreamScheduler())
+    @staticmethod
+    def streams_for(link: Link) -> StreamScheduler:
+        return link.streams
 
     def _load_and_errors(self) -> tuple[int, int]:
         return self._load_permille, sum(lk.stats.bad_data for lk in self.links)
