@@ -1,0 +1,180 @@
+"""SITL benchmark, autopilot part: Simulator.step (sense -> Autopilot.update -> Plant.step) at 0.02 s.
+
+    .venv/bin/python tests/benchmarks/bench_sitl_autopilot.py     # prints numbers, writes results/sitl_autopilot.md
+
+Target (issue 3): physics plus autopilot >= 5,000 steps/s; memory does not grow with run length (Python
+heap by tracemalloc and RSS after 10k vs 100k steps of the same flight). Cases, in the `pool` scenario
+(current, plume, turbulence, sensor noise): disarmed, AUTO flying a 30-waypoint lawnmower, GUIDED with a
+velocity setpoint every 0.5 s (the companion's beat), and Plant.step + sense alone for the autopilot's share.
+The physics part is H3's ``bench_sitl.py`` (``bench_physics()``); this file writes its own results.
+"""
+
+from __future__ import annotations
+
+import gc
+import logging
+import math
+import os
+import platform
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from protocols.ardusub import SubMode  # noqa: E402
+from sitl.autopilot import MissionItem  # noqa: E402
+from sitl.autopilot.types import ACC_IGNORE, POS_IGNORE, YAW_IGNORE, YAW_RATE_IGNORE  # noqa: E402
+from sitl.simulator import Simulator  # noqa: E402
+
+RESULTS = Path(__file__).with_name("results") / "sitl_autopilot.md"
+TARGET_STEPS_PER_S = 5_000
+SCENARIO = "pool"
+VELOCITY_MASK = POS_IGNORE | ACC_IGNORE | YAW_IGNORE | YAW_RATE_IGNORE
+
+
+def lawnmower(n: int = 30, leg_m: float = 60.0, spacing_m: float = 20.0, depth_m: float = 6.0) -> list[MissionItem]:
+    items = [MissionItem(0, 0, 16)]                       # item 0: home
+    for i in range(1, n + 1):
+        x = leg_m * ((i - 1) % 2)
+        items.append(MissionItem(i, 1, 16, 0.0, 0.0, 0.0, 0.0, x, spacing_m * ((i + 1) // 2), depth_m))
+    return items
+
+
+def _sim(case: str) -> Simulator:
+    sim = Simulator(SCENARIO, seed=1)
+    ap = sim.autopilot
+    if case == "auto":
+        assert ap.set_mission(lawnmower()).accepted
+    if case in ("auto", "guided"):
+        assert ap.arm(sim.time_s).accepted
+        assert ap.set_mode(sim.time_s, SubMode.AUTO if case == "auto" else SubMode.GUIDED).accepted
+    return sim
+
+
+def _run(sim: Simulator, case: str, steps: int) -> None:
+    if case != "guided":
+        sim.step(steps)
+        return
+    beat = 25                                             # 0.5 s at dt 0.02
+    ap = sim.autopilot
+    for k in range(0, steps, beat):
+        a = 0.01 * k
+        ap.set_position_target_local(sim.time_s, type_mask=VELOCITY_MASK, frame=1, x=0.0, y=0.0, z=0.0,
+                                     vx=1.5 * math.cos(a), vy=1.5 * math.sin(a), vz=0.0, afx=0.0, afy=0.0,
+                                     afz=0.0, yaw=0.0, yaw_rate=0.0)
+        sim.step(min(beat, steps - k))
+
+
+def _rate(case: str, steps: int) -> float:
+    sim = _sim(case)
+    _run(sim, case, 500)                                  # warm up (JIT cache load, first targets)
+    t0 = time.perf_counter()
+    _run(sim, case, steps)
+    return steps / (time.perf_counter() - t0)
+
+
+def _physics_rate(steps: int) -> float:
+    """Plant.step + sense with the commands an AUTO flight produced (autopilot not in the timed loop)."""
+    sim = _sim("auto")
+    commands = []
+    s = sim.sensors
+    for _ in range(steps):
+        c = sim.autopilot.update(sim.plant.t, s)
+        commands.append(c)
+        sim.plant.step(c)
+        s = sim.plant.sense()
+    plant = _sim("idle").plant
+    t0 = time.perf_counter()
+    for c in commands:
+        plant.step(c)
+        plant.sense()
+    return steps / (time.perf_counter() - t0)
+
+
+def _rss_kib() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") // 1024
+
+
+def _memory(case: str, short: int, long: int) -> dict:
+    sim = _sim(case)
+    _run(sim, case, 1000)
+    gc.collect()
+    tracemalloc.start()
+    rss0 = _rss_kib()
+    _run(sim, case, short)
+    gc.collect()
+    heap_short, rss_short = tracemalloc.get_traced_memory()[0], _rss_kib()
+    _run(sim, case, long - short)
+    gc.collect()
+    heap_long, rss_long = tracemalloc.get_traced_memory()[0], _rss_kib()
+    tracemalloc.stop()
+    return {"heap_short_kib": heap_short / 1024, "heap_long_kib": heap_long / 1024,
+            "rss_short_kib": rss_short - rss0, "rss_long_kib": rss_long - rss0,
+            "mission_current": sim.autopilot.mission_current}
+
+
+def bench_autopilot(steps: int = 30_000, repeats: int = 3) -> dict:
+    r = {"steps": steps, "dt_s": 0.02}
+    for case in ("idle", "auto", "guided"):
+        r[f"{case}_per_s"] = max(_rate(case, steps) for _ in range(repeats))
+    r["physics_per_s"] = max(_physics_rate(steps) for _ in range(repeats))
+    r["autopilot_us"] = (1.0 / r["auto_per_s"] - 1.0 / r["physics_per_s"]) * 1e6
+    r["memory_auto"] = _memory("auto", 10_000, 100_000)
+    r["memory_guided"] = _memory("guided", 10_000, 100_000)
+    return r
+
+
+def markdown(r: dict) -> str:
+    def verdict(v):
+        return "meets" if v >= TARGET_STEPS_PER_S else "MISSES"
+    ma, mg = r["memory_auto"], r["memory_guided"]
+    return "\n".join([
+        "# SITL benchmark results: physics + autopilot (Simulator.step)",
+        "",
+        f"Scenario `{SCENARIO}` (current 0.15 m/s, vent plume, turbulence, sensor noise), dt = {r['dt_s']} s, "
+        f"{r['steps']:,} timed steps after a warm-up, best of 3.",
+        f"Machine: {platform.machine()}, Python {platform.python_version()}, {os.cpu_count()} cores (shared with "
+        "other work).",
+        "",
+        "| case | steps/s | real-time factor |",
+        "| --- | --- | --- |",
+        f"| disarmed (autopilot idle) | {r['idle_per_s']:,.0f} ({verdict(r['idle_per_s'])} {TARGET_STEPS_PER_S:,}) "
+        f"| {r['idle_per_s'] * r['dt_s']:,.0f}x |",
+        f"| AUTO, 30-waypoint lawnmower | {r['auto_per_s']:,.0f} ({verdict(r['auto_per_s'])} "
+        f"{TARGET_STEPS_PER_S:,}) | {r['auto_per_s'] * r['dt_s']:,.0f}x |",
+        f"| GUIDED, velocity setpoint every 0.5 s | {r['guided_per_s']:,.0f} ({verdict(r['guided_per_s'])} "
+        f"{TARGET_STEPS_PER_S:,}) | {r['guided_per_s'] * r['dt_s']:,.0f}x |",
+        f"| Plant.step + sense alone (same commands) | {r['physics_per_s']:,.0f} | "
+        f"{r['physics_per_s'] * r['dt_s']:,.0f}x |",
+        "",
+        f"Autopilot.update share in AUTO: about {r['autopilot_us']:.1f} us per step (plain float math).",
+        "",
+        "| memory (tracemalloc heap / RSS growth) | after 10k steps | after 100k steps |",
+        "| --- | --- | --- |",
+        f"| AUTO (flying mission item {ma['mission_current']} of 30 at the end) | "
+        f"{ma['heap_short_kib']:.1f} KiB / {ma['rss_short_kib']} KiB | "
+        f"{ma['heap_long_kib']:.1f} KiB / {ma['rss_long_kib']} KiB |",
+        f"| GUIDED with setpoints | {mg['heap_short_kib']:.1f} KiB / {mg['rss_short_kib']} KiB | "
+        f"{mg['heap_long_kib']:.1f} KiB / {mg['rss_long_kib']} KiB |",
+        "",
+    ])
+
+
+def main() -> int:
+    logging.getLogger("sitl").setLevel(logging.ERROR)
+    r = bench_autopilot()
+    for key, value in r.items():
+        print(f"{key:20s} {value:,.2f}" if isinstance(value, float) else f"{key:20s} {value}")
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(markdown(r))
+    print(f"wrote {RESULTS}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
