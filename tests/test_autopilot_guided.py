@@ -200,3 +200,17 @@ def test_position_target_persists_when_expiry_is_off_ardusub_behaviour():
     send_local(sim, DEPTH_MASK, z=6.0, yaw=0.0)                   # depth targets are position targets too
     fly(sim, 10.0)
     assert sim.autopilot.status().guided_kind == "depth"
+
+
+def test_posvel_target_behind_the_vehicle_makes_it_slow_down_not_turn_round():
+    sim = guided_sim(z=5.0, u=1.0)
+    start = sim.time_s
+
+    def send(s):
+        k = s.time_s - start
+        return send_local(s, POSVEL_MASK, x=-15.0 + 0.8 * k, y=0.0, z=5.0, vx=0.8, vy=0.0, vz=0.0)
+    rows = fly(sim, 60.0, send)
+    assert np.abs(np.degrees(rows[:, 6])).max() < 20.0               # never turned round
+    assert rows[(rows[:, 0] > 5.0) & (rows[:, 0] < 15.0), 7].mean() < 0.5   # waited at low speed
+    k = rows[-1, 0] - start
+    assert abs(rows[-1, 1] - (-15.0 + 0.8 * k)) < 3.0                # the target caught up

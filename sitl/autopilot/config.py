@@ -42,7 +42,7 @@ AUTOPILOT_PARAMS: tuple[ParamDef, ...] = (
     P("SPD_KI", 20.0, 0.0, 5000.0, "Surge loop I gain (rpm per m)"),
     P("SPD_IMAX", 600.0, 0.0, 1525.0, "Surge integrator limit (rpm); ~1 m/s of head current"),
     P("SPD_GAIN_REF", 1.5, 0.3, 3.0, "Speed at which fin gains are nominal; scaled by (ref/U)^2 (m/s)"),
-    P("SPD_MIN", 0.4, 0.0, 2.0, "Least surge the guidance commands, for fin authority (m/s)"),
+    P("SPD_MIN", 0.25, 0.0, 2.0, "Least surge the guidance commands, for fin authority (m/s)"),
     # --- guidance ------------------------------------------------------------------------------------
     P("WPNAV_SPEED", 150.0, 20.0, 300.0, "Cruise speed for waypoints and position targets (cm/s)"),
     P("WPNAV_RADIUS", 300.0, 50.0, 5000.0, "Default waypoint acceptance radius (cm)"),

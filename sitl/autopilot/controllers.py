@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 TWO_PI = 2.0 * math.pi
-GAIN_SCHEDULE_MIN, GAIN_SCHEDULE_MAX = 0.25, 4.0
+GAIN_SCHEDULE_MIN, GAIN_SCHEDULE_MAX = 0.25, 10.0
 SURGE_INTEGRATION_BAND = 0.1      # m/s: the feed-forward does the step, the integrator only trims
 SURGE_STEADY_ACCEL = 0.01         # m/s^2: slower than this the vehicle has settled; integrate any error
 DEPTH_INTEGRATION_BAND = 0.5     # m

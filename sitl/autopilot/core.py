@@ -39,7 +39,8 @@ from sitl.autopilot.failsafe import (
     ACTION_DEPTH_HOLD, ACTION_DISARM, ACTION_SURFACE, FailsafeEvent, FailsafeMonitor,
 )
 from sitl.autopilot.guidance import (
-    approach_speed, course_from_velocity, heading_from_course, los_to_point, orbit_course,
+    approach_speed, course_from_velocity, heading_from_course, los_to_point, moving_target_guidance,
+    orbit_course,
 )
 from sitl.autopilot.guided import (
     KIND_ATTITUDE, KIND_DEPTH, KIND_POSITION, KIND_POSVEL, KIND_VELOCITY, GuidedTarget, decode_attitude,
@@ -581,12 +582,14 @@ class Autopilot:
                 self._target_bearing, self._wp_dist, self._xtrack = bearing, dist, 0.0
         elif kind == KIND_POSVEL:
             px, py, pz = t.position_at(now)
-            k = cfg.GUID_POS_GAIN
-            wx, wy = t.vx + k * (px - s.nav_x), t.vy + k * (py - s.nav_y)
-            speed = math.hypot(wx, wy)
-            course = course_from_velocity(wx, wy) if speed > TRACK_MIN_SPEED else self._ref_heading
-            self._track(course, clamp(speed, cfg.SPD_MIN, vmax), pz, t.vz)
+            course, surge, along, cross = moving_target_guidance(
+                s.nav_x, s.nav_y, px, py, t.vx, t.vy, cfg.LOS_LOOKAHEAD, cfg.GUID_POS_GAIN)
+            if course is None:              # the point is (nearly) still: fly to it like a position target
+                bearing, dist = los_to_point(s.nav_x, s.nav_y, px, py)
+                course, surge = bearing, approach_speed(dist, cfg.WPNAV_RADIUS * 0.01, cruise, cfg.SPD_MIN)
+            self._track(course, clamp(surge, cfg.SPD_MIN, vmax), pz, t.vz)
             self._target_bearing, self._wp_dist = los_to_point(s.nav_x, s.nav_y, px, py)
+            self._xtrack = cross
         elif kind == KIND_VELOCITY:
             t.z = clamp(t.z + t.vz * dt, 0.0, self._depth_limit())
             vz = t.vz if 0.0 < t.z < self._depth_limit() else 0.0

@@ -42,6 +42,28 @@ def los_path(x: float, y: float, x0: float, y0: float, x1: float, y1: float, loo
     return chi_d, along, cross, leg
 
 
+def moving_target_guidance(x: float, y: float, xt: float, yt: float, vx: float, vy: float, lookahead: float,
+                           gain: float, min_speed: float = 0.05) -> tuple[float | None, float, float, float]:
+    """Track a point moving with velocity (vx, vy): path following along its track plus speed assignment.
+
+    The target's track is the line through it along its velocity (angle chi_p). The course is the LOS law
+    for that line, chi_d = chi_p - atan(e / Delta) with e the vehicle's cross-track offset (eq. 12.56), and the
+    surge is the target's speed plus ``gain`` times the along-track distance by which the vehicle trails it
+    (negative when ahead), so a torpedo that overshoots slows down instead of turning round. Returns
+    (course or None if the target is slower than ``min_speed``, surge, along-track lag, cross-track e).
+    """
+    speed = math.hypot(vx, vy)
+    dx, dy = xt - x, yt - y
+    if speed < min_speed:
+        return None, 0.0, math.hypot(dx, dy), 0.0
+    chi_p = math.atan2(vy, vx)
+    c, s_ = math.cos(chi_p), math.sin(chi_p)
+    along = dx * c + dy * s_                         # > 0: the vehicle trails the target
+    cross = dx * s_ - dy * c                         # > 0: the vehicle is right of the target's track
+    chi_d = wrap_pi(chi_p - math.atan(cross / lookahead))
+    return chi_d, speed + gain * along, along, cross
+
+
 def orbit_course(x: float, y: float, xc: float, yc: float, radius: float, gain_dist: float
                  ) -> tuple[float, float]:
     """Clockwise orbit of (xc, yc): course = tangent + atan((d - R) / Delta) towards the circle.

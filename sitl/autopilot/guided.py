@@ -19,6 +19,22 @@ Acceptance follows ArduSub ``GCS_MAVLINK_Sub::handle_message`` (GCS_MAVLink_Sub.
   ignored. The quaternion gives the heading and pitch to hold (roll cannot be actuated); thrust 0..1 is the
   surge demand as a fraction of the vehicle's top speed (ArduSub uses it as a climb rate, which a torpedo
   realises with pitch instead).
+
+How the under-actuated torpedo realises each target (``Autopilot._run_guided``):
+
+* position: line-of-sight guidance, course = bearing to the point (crab-corrected for the measured sideslip),
+  surge = cruise (WPNAV_SPEED or DO_CHANGE_SPEED), slowing to LOIT_SPEED within 3 acceptance radii, depth =
+  target z. Inside WPNAV_RADIUS the target is reached and the vehicle holds (orbits through the point); a
+  re-sent identical point stays reached. ``yaw`` cannot be honoured while moving and is ignored.
+* velocity: course = atan2(vy, vx) over ground, surge = |(vx, vy)| clamped to [SPD_MIN, 0.95 top speed], the
+  depth reference integrates vz (with vz as the pitch feed-forward). Below 5 cm/s horizontally there is no
+  course: the vehicle keeps steerage at SPD_MIN on ``yaw`` (or its heading) - it cannot hover.
+* position+velocity: the target point moves with its velocity between updates, p(t) = p + v (t - t_set);
+  the vehicle flies the velocity v + GUID_POS_GAIN * (p(t) - position) (velocity feed-forward plus position
+  correction), so it closes on the moving point and then runs with it; depth follows z + vz (t - t_set).
+* depth (z only): depth to z at cruise speed on ``yaw`` (yaw_rate turns it) or on the held heading.
+* attitude: heading = yaw and pitch = pitch of q (the pitch loop directly, no depth loop), surge = thrust *
+  top speed.
 """
 
 from __future__ import annotations
