@@ -5,9 +5,17 @@ Euler angles) and the velocity relative to the water nu_r.
 The water velocity v_c (current + plume + turbulence, NED) is sampled once per step at the vehicle's
 position and held over the step (zero-order hold); for a v_c constant in NED, nu_c = R^T v_c has
 d/dt nu_c = nu_c x omega, which is exactly what integrating nu_r with eta_dot = J(eta) nu_r + [v_c; 0]
-accounts for, so the over-ground velocity nu = nu_r + [R^T v_c; 0] (Fossen 2021, relative-velocity model). When v_c
-changes between steps nu_r stays continuous: a neutrally buoyant body is carried by the water's
-acceleration (Froude-Krylov plus added mass), it is the relative velocity that has inertia.
+accounts for, so the over-ground velocity nu = nu_r + [R^T v_c; 0] (Fossen 2021, relative-velocity model).
+
+Between steps the water seen by the vehicle changes for two reasons, treated differently:
+- the water itself accelerates (turbulence, a time-varying current, a parcel rising through the plume):
+  a neutrally buoyant body follows that material acceleration Dv_c/Dt (Froude-Krylov plus added-mass
+  force), so nu_r is unchanged by it;
+- the vehicle moves through a spatially varying flow (crossing the plume, diving through shear): that
+  change is NOT a force on the body, its velocity over ground is unchanged and nu_r takes the difference.
+The material part is measured by sampling the water where the previous sample's parcel has drifted to
+(x + v_c dt, at the new time); the rest ("slip") is taken out of nu_r. A vehicle crossing the vent
+plume is thus pushed up gradually by drag and lift, not lifted instantly.
 
 Actuators: the command is saturated to the fin and rpm limits, then each actuator follows a first-order
 lag (time constants from the vehicle file). The lag is solved exactly over the step, so the RK4 stages see
@@ -137,6 +145,7 @@ class Plant:
         self.environment.reset(self.seed)
         self.sensors.reset(self.seed)
         self._water = self.environment.water_velocity_tuple(eta[0], eta[1], eta[2], 0.0)
+        self._water_at = (eta[0], eta[1], eta[2])
         self._set_state(eta, self._relative(eta, nu, self._water))
 
     def _set_state(self, eta: list[float], nu_r: list[float]) -> None:
@@ -256,8 +265,13 @@ class Plant:
         s = self._s
         x, y, z = self._eta[0:3]
         dt = self.dt
-        water = self.environment.water_velocity_tuple(x, y, z, self.t)
+        env = self.environment
+        water = env.water_velocity_tuple(x, y, z, self.t)
+        previous = self._water
+        if water != previous:
+            self._take_slip_out_of_nu_r(water, previous)
         self._water = water
+        self._water_at = (x, y, z)
         target = self._actuator_targets(command)
         f = self.faults
         if f.rudder_jammed_rad is not None:
@@ -274,6 +288,19 @@ class Plant:
         self._update_eta()
         if self.environment.seabed is not None:
             self._seabed_contact()
+
+    def _take_slip_out_of_nu_r(self, water, previous) -> None:
+        """Keep the over-ground velocity through the spatial part of a change of water (module docstring)."""
+        dt = self.dt
+        px, py, pz = self._water_at
+        parcel = self.environment.water_velocity_tuple(px + previous[0] * dt, py + previous[1] * dt,
+                                                       pz + previous[2] * dt, self.t)
+        slip = (water[0] - parcel[0], water[1] - parcel[1], water[2] - parcel[2])
+        eta = self._eta
+        su, sv, sw = _water_in_body(eta[3], eta[4], eta[5], slip)
+        self._s[7] -= su
+        self._s[8] -= sv
+        self._s[9] -= sw
 
     def _seabed_contact(self) -> None:
         """The hull rests on the seabed: no sinking through it (inelastic, the hull may slide along it)."""

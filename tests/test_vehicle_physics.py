@@ -284,6 +284,32 @@ def test_plume_lifts_vehicle_near_its_axis_not_far_from_it(remus):
     assert abs(far.eta[2] - 28.0) < 0.01 and abs(far.nu[2]) < 1e-3
 
 
+def test_crossing_a_narrow_plume_at_speed_is_a_gradual_push_not_a_lift(remus):
+    plume = VentPlume(0.0, 0.0, vent_depth_m=30.0, speed_m_s=0.18, reference_height_m=2.0, tilt_deg=0.0)
+    plant = Plant(remus, deep_water(plume=plume), eta0=[-60.0, 0.0, 28.0, 0.0, 0.0, 0.0], nu0=[2.5, 0, 0, 0, 0, 0])
+    w_ground, w_water = [], []
+    for _ in range(int(50.0 / plant.dt)):
+        plant.step(ActuatorCommand(rpm=FULL_RPM))
+        w_ground.append((rotation_body_to_ned(*plant.eta[3:]) @ plant.nu[:3])[2])
+        w_water.append(plant.water_velocity_ned[2])
+    assert min(w_water) < -0.15                                    # it did pass through the core
+    assert -0.1 < min(w_ground) < -1e-3                            # felt through lift and drag, not followed
+    assert abs(plant.eta[2] - 28.0) < 0.1
+
+
+def test_vehicle_follows_time_varying_water_without_relative_flow(remus):
+    from sitl.environment import GaussMarkovTurbulence
+    env = Environment(turbulence=GaussMarkovTurbulence(0.2, 2.0, seed=4))
+    plant = Plant(remus, env, eta0=at_depth())
+    start = np.linalg.norm(plant.nu_r)
+    plant.run(ActuatorCommand(), 60.0)
+    water = env.turbulence.sample(plant.t)
+    ground_ned = rotation_body_to_ned(*plant.eta[3:]) @ plant.nu[:3]
+    assert np.linalg.norm(plant.nu_r) < 0.05 * start              # only damping acted on the relative flow
+    assert np.allclose(ground_ned, plant.water_velocity_ned, atol=0.01)   # carried by the gusts
+    assert np.linalg.norm(water) > 0.05
+
+
 def test_halving_the_step_changes_a_60_s_run_by_less_than_a_centimetre(remus):
     env = lambda: deep_water(Current(0.15, 60.0))                  # noqa: E731
     command = ActuatorCommand(rudder_rad=0.1, stern_rad=-0.05, rpm=1200.0)
