@@ -42,6 +42,7 @@ except ImportError:                    # pragma: no cover - numba is a declared 
     def njit(*args, **kwargs):
         return args[0] if args and callable(args[0]) else (lambda f: f)
 
+from protocols.errors import InputError
 from sitl.config_file import ConfigTable, read_toml
 
 log = logging.getLogger(__name__)
@@ -135,11 +136,20 @@ def _builtin_vehicle_path(name: str) -> Path | None:
     return Path(str(resource)) if resource.is_file() else None
 
 
+def vehicle_names() -> list[str]:
+    folder = importlib.resources.files("sitl") / "vehicles"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
 def load_vehicle(name_or_path: str = "remus100") -> VehicleParams:
     """Load a vehicle TOML: a built-in name (``sitl/vehicles/NAME.toml``) or a file path. Bad file -> InputError."""
-    builtin = _builtin_vehicle_path(name_or_path) if "/" not in name_or_path and not name_or_path.endswith(".toml") \
-        else None
-    path = builtin or Path(name_or_path)
+    if "/" in name_or_path or name_or_path.endswith(".toml"):
+        path = Path(name_or_path)
+    else:
+        path = _builtin_vehicle_path(name_or_path)
+        if path is None:
+            raise InputError(name_or_path, None, None,
+                             f"no such vehicle; built-in vehicles: {', '.join(vehicle_names())}")
     root = read_toml(path)
     params = _params_from_toml(root)
     log.debug("loaded vehicle %s from %s", params.name, path)

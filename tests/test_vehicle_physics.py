@@ -498,3 +498,22 @@ def test_soak_random_manoeuvres_short(scenario_name):
 @pytest.mark.parametrize("scenario_name", ["open_water", "pool", "layered_current"])
 def test_soak_random_manoeuvres_six_hours(scenario_name):
     _soak(scenario_name, 6 * 3600.0, seed=2)
+
+
+def test_other_vehicles_come_from_their_own_files(tmp_path, remus):
+    text = (load_vehicle.__globals__["_builtin_vehicle_path"]("remus100")).read_text()
+    text = text.replace('name = "remus100"', 'name = "remus_long"').replace("length_m = 1.6", "length_m = 2.2")
+    text = text.replace('method = "lamb"', 'method = "diagonal"\ndiagonal = [1.0, 30.0, 30.0, 0.05, 5.0, 5.0]')
+    text = text.replace("cb_m = [0.0, 0.0, 0.0]", "cb_m = [0.0, 0.0, 0.0]\ninertia_kg_m2 = [0.2, 9.0, 9.0]")
+    path = tmp_path / "remus_long.toml"
+    path.write_text(text)
+    long = load_vehicle(str(path))
+    assert long.name == "remus_long" and long.length_m == 2.2
+    model = VehicleModel(long)
+    assert np.allclose(np.diag(model.MA), [1.0, 30.0, 30.0, 0.05, 5.0, 5.0])
+    assert model.MRB[3, 3] == pytest.approx(0.2 + long.mass_kg * long.cg_m[2] ** 2)   # Ix about the CO
+    plant = Plant(long, deep_water(), eta0=at_depth())
+    plant.run(ActuatorCommand(rpm=FULL_RPM), 60.0)
+    assert 2.0 < plant.nu[0] < 2.7                                   # same frontal area and screw: similar speed
+    with pytest.raises(InputError, match="no such vehicle; built-in vehicles: remus100"):
+        load_vehicle("remus999")
