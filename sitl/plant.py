@@ -132,9 +132,13 @@ class Plant:
 
     # -- state --------------------------------------------------------------------------------------
     def reset(self, eta0=None, nu0=None) -> None:
-        """Back to t = 0 at eta0 with over-ground velocity nu0 (zeros by default), actuators at rest."""
-        eta = [0.0] * 6 if eta0 is None else [float(v) for v in np.asarray(eta0, float).reshape(6)]
-        nu = [0.0] * 6 if nu0 is None else [float(v) for v in np.asarray(nu0, float).reshape(6)]
+        """Back to t = 0, actuators at rest, faults cleared, seeded noise restarted; at eta0 with over-ground
+        velocity nu0, each defaulting to the last one given (at construction or to reset; zeros if none)."""
+        if eta0 is not None or not hasattr(self, "_eta0"):
+            self._eta0 = [0.0] * 6 if eta0 is None else [float(v) for v in np.asarray(eta0, float).reshape(6)]
+        if nu0 is not None or not hasattr(self, "_nu0"):
+            self._nu0 = [0.0] * 6 if nu0 is None else [float(v) for v in np.asarray(nu0, float).reshape(6)]
+        eta, nu = list(self._eta0), list(self._nu0)
         self.t = 0.0
         self._steps = 0
         self.faults = Faults()

@@ -438,8 +438,13 @@ def test_reset_and_seeded_determinism(remus):
     _, c = run(2)
     assert a == b
     assert a != c
-    plant_a.reset()
+    plant_a.reset()                                                  # to the scenario's start
     assert plant_a.t == 0.0 and np.allclose(plant_a.actuators, 0.0)
+    again = []
+    for k in range(500):
+        plant_a.step(ActuatorCommand(rudder_rad=0.05, rpm=1000.0))
+        again.append(plant_a.sense())
+    assert again == a                                                # reset replays the seeded run
 
 
 def test_vehicle_file_errors_are_one_line(tmp_path, remus):
