@@ -152,3 +152,24 @@ def test_auto_needs_home_plus_one_item_and_clearing_holds():
     fly(sim, 20.0)
     assert "Mission cleared: holding" in texts(sim) and ap.mode == SubMode.AUTO
     assert math.hypot(*sim.plant.eta[:2]) < 3 * sim.params.get("LOIT_RADIUS")
+
+
+def test_loiter_commands():
+    from sitl.autopilot.types import MAV_CMD_NAV_LOITER_TIME, MAV_CMD_NAV_LOITER_UNLIM
+    sim = make_sim(z=5.0, u=1.5)
+    ap = sim.autopilot
+    items = [HOME_ITEM,
+             MissionItem(1, MAV_FRAME_LOCAL_NED, MAV_CMD_NAV_LOITER_TIME, 15.0, 0.0, 30.0, 0.0, 30.0, 0.0, 5.0),
+             MissionItem(2, MAV_FRAME_LOCAL_NED, MAV_CMD_NAV_LOITER_UNLIM, 0.0, 0.0, 0.0, 0.0, 30.0, 60.0, 6.0)]
+    assert ap.set_mission(items).accepted
+    armed_in(sim, SubMode.AUTO)
+    while ap.mission_last_reached != 1 and sim.time_s < 60.0:
+        fly(sim, 0.5)
+    t1 = sim.time_s
+    while ap.mission_current == 1 and sim.time_s < 120.0:
+        fly(sim, 0.5)
+    assert 14.0 <= sim.time_s - t1 <= 16.5                         # loitered its 15 s
+    rows = fly(sim, 150.0)
+    assert ap.mission_current == 2 and "Mission complete" not in texts(sim)   # loiters forever
+    late = rows[:, 0] > rows[0, 0] + 90.0
+    assert np.hypot(rows[late, 1] - 30.0, rows[late, 2] - 60.0).max() < 2 * sim.params.get("LOIT_RADIUS") + 8.0
