@@ -36,7 +36,7 @@ from sitl.environment import (Current, CurrentLayer, Environment, FlatSeabed, Ga
                               VentPlume)
 from sitl.plant import DEFAULT_DT_S, FAULT_KINDS, FaultEvent, Plant
 from sitl.sensors import NoiseSpec, SensorConfig
-from sitl.vehicle import VehicleParams, load_vehicle
+from sitl.vehicle import VehicleParams, load_vehicle, vehicle_names
 
 log = logging.getLogger(__name__)
 
@@ -83,7 +83,7 @@ def load_scenario(name_or_path: str = "default") -> Scenario:
 def scenario_from_table(root: ConfigTable) -> Scenario:
     name = root.string("name")
     description = root.string("description", "")
-    vehicle = root.string("vehicle", "remus100")
+    vehicle = _vehicle(root)
     seed = root.integer("seed", 0, minimum=0)
     dt = root.number("dt_s", DEFAULT_DT_S, positive=True, maximum=0.5)
     water_temp = root.number("water_temperature_c", 4.0, minimum=-2.0, maximum=40.0)
@@ -111,6 +111,21 @@ def _origin(table: ConfigTable | None) -> tuple[float, float, float] | None:
               table.number("alt_m", 0.0))
     table.finish()
     return origin
+
+
+def _vehicle(root: ConfigTable) -> str:
+    """A built-in vehicle name, or a vehicle file (relative paths from the scenario's folder) that exists."""
+    vehicle = root.string("vehicle", "remus100")
+    if "/" in vehicle or vehicle.endswith(".toml"):
+        path = Path(vehicle)
+        if not path.is_absolute():
+            path = Path(root.source).parent / path
+        if not path.is_file():
+            raise root.error("vehicle", f"vehicle file {path} not found")
+        return str(path)
+    if vehicle not in vehicle_names():
+        raise root.error("vehicle", f"no such vehicle; built-in vehicles: {', '.join(vehicle_names())}")
+    return vehicle
 
 
 def _seabed(table: ConfigTable | None):

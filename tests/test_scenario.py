@@ -120,6 +120,14 @@ def test_custom_scenario_file(tmp_path):
     assert plant.dt == 0.01
 
 
+def test_vehicle_file_next_to_the_scenario(tmp_path):
+    from sitl.vehicle import _builtin_vehicle_path
+    (tmp_path / "boat.toml").write_text(_builtin_vehicle_path("remus100").read_text().replace(
+        'name = "remus100"', 'name = "boat"'))
+    scenario = load_scenario(_write(tmp_path, GOOD.replace("seed = 5", 'seed = 5\nvehicle = "boat.toml"')))
+    assert scenario.make_plant().vehicle.name == "boat"
+
+
 def test_layered_current_file():
     scenario = load_scenario("layered_current")
     assert len(scenario.environment.current.layers) == 3
@@ -144,6 +152,8 @@ BAD = [  # (replace this, with that, expected field, words in the rule)
     ("speed_m_s = 0.2", "speed_m_s = 0.2\ntilt_deg = 95.0", "plume.tilt_deg", "<= 60"),
     ("name = \"custom\"", "name = \"custom", None, "TOML syntax error"),
     ("seed = 5", "seed = 5\n[origin]\nlat_deg = 95.0\nlon_deg = 0.0", "origin.lat_deg", "<= 90"),
+    ("seed = 5", "seed = 5\nvehicle = \"nautilus\"", "vehicle", "no such vehicle; built-in vehicles: remus100"),
+    ("seed = 5", "seed = 5\nvehicle = \"boats/missing.toml\"", "vehicle", "not found"),
 ]
 
 
