@@ -18,7 +18,7 @@ The material part is measured by sampling the water where the previous sample's 
 plume is thus pushed up gradually by drag and lift, not lifted instantly.
 
 Actuators: the command is saturated to the fin and rpm limits, then each actuator follows a first-order
-lag (time constants from the vehicle file). The lag is solved exactly over the step, so the RK4 stages see
+lag (time constants from the vehicle file), optionally slew-rate limited (``max_rate_*`` keys). The lag is solved exactly over the step, so the RK4 stages see
 the actuator at t, t + dt/2 and t + dt. Faults: a failed propeller spins down to 0 rpm whatever it is
 told; a jammed fin holds its angle; a leak raises the sensors' leak flag and, with a rate, adds weight.
 
@@ -127,6 +127,7 @@ class Plant:
         self._lag_half = np.array([math.exp(-0.5 * self.dt / T) for T in
                                    (v.rudder_time_constant_s, v.stern_time_constant_s, v.rpm_time_constant_s)])
         self._lag_full = self._lag_half ** 2
+        self._max_step = np.array([v.max_rudder_rate_rad_s, v.max_stern_rate_rad_s, v.max_rpm_rate]) * self.dt
         self._bad_command_logged = False
         self.reset(eta0, nu0)
 
@@ -285,7 +286,7 @@ class Plant:
         if f.leak and f.leak_rate_kg_s:
             self._leaked_kg += f.leak_rate_kg_s * dt
         W = (self.vehicle.mass_kg + self._leaked_kg) * self.vehicle.g_m_s2
-        self._s = rk4_step(s, self._act, target[0], target[1], target[2], self._lag_half, self._lag_full,
+        self._s = rk4_step(s, self._act, target[0], target[1], target[2], self._lag_half, self._lag_full, self._max_step,
                            water[0], water[1], water[2], W, dt, self._constants)
         self._steps += 1
         self.t = self._steps * dt

@@ -100,18 +100,21 @@ class VehicleParams:
     prop_roll_moment_scale: float
     max_rpm: float
     rpm_time_constant_s: float
+    max_rpm_rate: float                 # rpm/s slew limit (inf: lag only)
     # rudder
     rudder_lift_coefficient: float
     rudder_area_m2: float
     rudder_x_m: float
     max_rudder_rad: float
     rudder_time_constant_s: float
+    max_rudder_rate_rad_s: float        # slew limit (inf: lag only)
     # stern planes
     stern_lift_coefficient: float
     stern_area_m2: float
     stern_x_m: float
     max_stern_rad: float
     stern_time_constant_s: float
+    max_stern_rate_rad_s: float
 
     @property
     def max_fin_rad(self) -> float:
@@ -198,16 +201,19 @@ def _params_from_toml(root: ConfigTable) -> VehicleParams:
         prop_roll_moment_scale=prop.number("roll_moment_scale", 1.0, minimum=0.0),
         max_rpm=prop.number("max_rpm", positive=True),
         rpm_time_constant_s=prop.number("time_constant_s", positive=True),
+        max_rpm_rate=_slew_limit(prop, "max_rate_rpm_s", 1.0),
         rudder_lift_coefficient=rudder.number("lift_coefficient", minimum=0.0),
         rudder_area_m2=rudder.number("area_m2", minimum=0.0),
         rudder_x_m=rudder.number("x_m"),
         max_rudder_rad=math.radians(rudder.number("max_deg", positive=True, maximum=90.0)),
         rudder_time_constant_s=rudder.number("time_constant_s", positive=True),
+        max_rudder_rate_rad_s=_slew_limit(rudder, "max_rate_deg_s", math.pi / 180.0),
         stern_lift_coefficient=stern.number("lift_coefficient", minimum=0.0),
         stern_area_m2=stern.number("area_m2", minimum=0.0),
         stern_x_m=stern.number("x_m"),
         max_stern_rad=math.radians(stern.number("max_deg", positive=True, maximum=90.0)),
         stern_time_constant_s=stern.number("time_constant_s", positive=True),
+        max_stern_rate_rad_s=_slew_limit(stern, "max_rate_deg_s", math.pi / 180.0),
     )
     method = added.string("method", "lamb", choices=("lamb", "diagonal"))
     if method == "diagonal":
@@ -222,6 +228,12 @@ def _params_from_toml(root: ConfigTable) -> VehicleParams:
     for table in (root, water, hull, body, added, damping, prop, rudder, stern):
         table.finish()
     return VehicleParams(**values)
+
+
+def _slew_limit(table: ConfigTable, key: str, factor: float) -> float:
+    """An optional actuator rate limit in SI units; absent means none (inf)."""
+    value = table.number(key, None, positive=True)
+    return math.inf if value is None else value * factor
 
 
 def with_changes(params: VehicleParams, **changes) -> VehicleParams:
@@ -538,16 +550,17 @@ def equations_of_motion(s, delta_r, delta_s, n_rpm, vn, ve, vd, W, c):
 
 
 @njit(cache=True)
-def rk4_step(s, act, rudder_cmd, stern_cmd, rpm_cmd, lag_half, lag_full, vn, ve, vd, W, dt, c):
+def rk4_step(s, act, rudder_cmd, stern_cmd, rpm_cmd, lag_half, lag_full, max_step, vn, ve, vd, W, dt, c):
     """Classical fourth-order Runge-Kutta over one step of eqs. (1)-(12).
 
     ``act`` (actual rudder, stern plane, rpm) follows the saturated command through a first-order lag,
-    solved exactly: a(t) = cmd + (a0 - cmd) exp(-t/T); the stages see it at t, t + dt/2 and t + dt, and
-    ``act`` is updated in place to its value at t + dt.
+    solved exactly: a(t) = cmd + (a0 - cmd) exp(-t/T), and moves at most ``max_step`` per step (slew
+    limit, inf for none); the stages see it at t, t + dt/2 and t + dt, and ``act`` is updated in place to
+    its value at t + dt.
     """
     cmd = np.array((rudder_cmd, stern_cmd, rpm_cmd))
-    a_half = cmd + (act - cmd) * lag_half
-    a_full = cmd + (act - cmd) * lag_full
+    a_half = act + np.minimum(np.maximum((cmd - act) * (1.0 - lag_half), -0.5 * max_step), 0.5 * max_step)
+    a_full = act + np.minimum(np.maximum((cmd - act) * (1.0 - lag_full), -max_step), max_step)
     k1 = equations_of_motion(s, act[0], act[1], act[2], vn, ve, vd, W, c)
     k2 = equations_of_motion(s + 0.5 * dt * k1, a_half[0], a_half[1], a_half[2], vn, ve, vd, W, c)
     k3 = equations_of_motion(s + 0.5 * dt * k2, a_half[0], a_half[1], a_half[2], vn, ve, vd, W, c)

@@ -332,6 +332,21 @@ def test_actuators_saturate_and_lag(remus):
     assert np.allclose(plant.actuators, [remus.max_rudder_rad, -remus.max_stern_rad, remus.max_rpm], rtol=1e-4)
 
 
+def test_slew_rate_limit_caps_actuator_speed(remus):
+    servo = with_changes(remus, max_rudder_rate_rad_s=math.radians(20.0), max_rpm_rate=500.0)
+    plant = Plant(servo, deep_water(), eta0=at_depth())
+    angles = []
+    for _ in range(50):
+        plant.step(ActuatorCommand(rudder_rad=0.25, rpm=1525.0))
+        angles.append(plant.actuators.copy())
+    angles = np.array(angles)
+    rates = np.diff(angles, axis=0) / plant.dt
+    assert np.allclose(rates[:25, 0], math.radians(20.0))               # servo-limited, not lag-limited
+    assert np.all(rates[:, 0] <= math.radians(20.0) + 1e-9)
+    assert np.allclose(rates[:, 2], 500.0)                              # 1525 rpm is 3 s away
+    assert angles[-1, 0] == pytest.approx(0.25, abs=0.005)               # then the lag settles it
+
+
 def test_non_finite_command_is_rejected_and_actuators_hold(remus, caplog):
     plant = Plant(remus, deep_water(), eta0=at_depth())
     plant.run(ActuatorCommand(rudder_rad=0.1, rpm=800.0), 2.0)
