@@ -14,10 +14,14 @@ Modes (ArduSub numbers, ``protocols.ardusub.SubMode``) and how an under-actuated
 * AUTO 3: fly the uploaded mission (``sitl.autopilot.mission``); at the end hold at the last waypoint.
 * POSHOLD 16: hold where the mode was entered.
 
-"Hold" for a torpedo, which cannot hover: orbit the hold point clockwise at LOIT_RADIUS and LOIT_SPEED at the
-hold depth (depth hold + circle guidance), with the heading corrected for the measured sideslip so the
-orbit holds in a current. Position/velocity GUIDED targets expire after GUID_TIMEOUT (3 s), attitude
-targets after GUID_ATT_TMO (1 s) (ArduSub mode_guided.cpp); then the vehicle holds where it is.
+"Hold" for a torpedo, which cannot hover: a clockwise orbit of radius LOIT_RADIUS at LOIT_SPEED and the hold
+depth (depth hold + circle guidance with a U/R turn-rate feed-forward), centred one radius to starboard of
+where the hold began, so the vehicle is on the circle at once and passes the hold point every lap; the
+heading is corrected for the measured sideslip so the orbit holds in a current.
+
+GUIDED position/velocity targets expire after GUID_TIMEOUT (3 s), attitude targets after GUID_ATT_TMO (1 s)
+(ArduSub mode_guided.cpp); then the vehicle holds where it is. ArduSub itself keeps a pure position target
+until it is reached; GUID_POS_EXPIRE = 0 restores that.
 
 The loops: heading -> rudder (PID with rate damping), depth -> pitch -> stern planes (cascade), surge ->
 propeller (thrust=drag feed-forward + PI); fins gain-scheduled with speed. ``update`` is plain float math.
@@ -73,7 +77,7 @@ PILOT_HEADING_LEAD = math.radians(30.0)
 SURFACE_RESUME_M = 0.5
 TRACK_MIN_SPEED = 0.05            # m/s: slower horizontal velocity targets are treated as "no course"
 DT_MAX = 0.5
-CRAB_MAX_YAW_RATE = 0.02        # rad/s: the sideslip of a turn is not the crab angle of a current
+CRAB_MAX_YAW_RATE = 0.2         # rad/s: no sideslip estimate in violent manoeuvres (steady turns count)
 SAME_TARGET_M = 0.5               # a re-sent position target this close to the last one is the same target
 ORBIT_GAIN_RATIO = 0.5          # orbit guidance distance Delta / radius
 
@@ -344,7 +348,8 @@ class Autopilot:
         return ActuatorCommand(rudder, stern, rpm)
 
     def _update_sideslip(self, s, dt: float) -> None:
-        """Low-pass estimate of the sideslip over ground beta = atan2(v, u), on straight runs only."""
+        """Low-pass estimate of the sideslip over ground beta = atan2(v, u): the crab angle in a current plus
+        the outward sideslip of a steady turn, both of which make the course differ from the heading."""
         if dt <= 0.0 or s.dvl_u < 0.3 or abs(s.r) > CRAB_MAX_YAW_RATE:
             return
         beta = math.atan2(s.dvl_v, s.dvl_u)

@@ -1,6 +1,7 @@
 """SITL benchmark, autopilot part: Simulator.step (sense -> Autopilot.update -> Plant.step) at 0.02 s.
 
     .venv/bin/python tests/benchmarks/bench_sitl_autopilot.py     # prints numbers, writes results/sitl_autopilot.md
+    .venv/bin/python tests/benchmarks/bench_sitl_autopilot.py --tracking      # only the tracking table
 
 Target (issue 3): physics plus autopilot >= 5,000 steps/s; memory does not grow with run length (Python
 heap by tracemalloc and RSS after 10k vs 100k steps of the same flight). Cases, in the `pool` scenario
@@ -21,12 +22,15 @@ import time
 import tracemalloc
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[2]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from protocols.ardusub import SubMode  # noqa: E402
 from sitl.autopilot import MissionItem  # noqa: E402
+from sitl.autopilot.controllers import wrap_pi  # noqa: E402
 from sitl.autopilot.types import ACC_IGNORE, POS_IGNORE, YAW_IGNORE, YAW_RATE_IGNORE  # noqa: E402
 from sitl.simulator import Simulator  # noqa: E402
 
@@ -118,6 +122,55 @@ def _memory(case: str, short: int, long: int) -> dict:
             "mission_current": sim.autopilot.mission_current}
 
 
+def _circle_reference(t: float, centre: tuple[float, float], radius: float, phase0: float, speed: float,
+                      z0: float) -> tuple[float, ...]:
+    """Clockwise circle at constant speed with a 1 m, 200 s depth sine: position and velocity, consistent."""
+    w = speed / radius
+    th = phase0 + w * t
+    z_amp, z_period = 1.0, 200.0
+    return (centre[0] + radius * math.cos(th), centre[1] + radius * math.sin(th),
+            z0 + z_amp * math.sin(2 * math.pi * t / z_period),
+            -radius * w * math.sin(th), radius * w * math.cos(th),
+            z_amp * 2 * math.pi / z_period * math.cos(2 * math.pi * t / z_period))
+
+
+def bench_tracking(scenario: str = SCENARIO, speed: float = 1.0, radius: float = 40.0, seconds: float = 300.0,
+                   beat_s: float = 0.5, skip_s: float = 40.0) -> dict:
+    """GUIDED pos+vel setpoints every beat along a circle (as a companion's outer loop would send them);
+    errors of the true state against the reference after ``skip_s`` (the paper's Table 3 skips 80 beats)."""
+    sim = Simulator(scenario, seed=1)
+    ap = sim.autopilot
+    s0 = sim.sensors
+    z0 = max(s0.depth_m, 3.0)
+    phase0 = s0.yaw_rad - math.pi / 2                      # start on the circle, heading along it
+    centre = (s0.nav_x - radius * math.cos(phase0), s0.nav_y - radius * math.sin(phase0))
+    assert ap.arm(sim.time_s).accepted and ap.set_mode(sim.time_s, SubMode.GUIDED).accepted
+    mask = ACC_IGNORE | YAW_IGNORE | YAW_RATE_IGNORE
+    per_beat = int(round(beat_s / sim.dt))
+    errors = []
+    for _ in range(int(seconds / beat_s)):
+        x, y, z, vx, vy, vz = _circle_reference(sim.time_s, centre, radius, phase0, speed, z0)
+        ap.set_position_target_local(sim.time_s, type_mask=mask, frame=1, x=x, y=y, z=z, vx=vx, vy=vy, vz=vz,
+                                     afx=0.0, afy=0.0, afz=0.0, yaw=0.0, yaw_rate=0.0)
+        for _ in range(per_beat):
+            sim.step()
+            if sim.time_s < skip_s:
+                continue
+            eta, nu = sim.plant.eta, sim.plant.nu
+            x, y, z, vx, vy, vz = _circle_reference(sim.time_s, centre, radius, phase0, speed, z0)
+            c, s_ = math.cos(eta[5]), math.sin(eta[5])
+            gx, gy = nu[0] * c - nu[1] * s_, nu[0] * s_ + nu[1] * c
+            chi = math.atan2(vy, vx)
+            dx, dy = eta[0] - x, eta[1] - y
+            errors.append((math.degrees(wrap_pi(math.atan2(gy, gx) - chi)), math.hypot(gx, gy) - speed,
+                           eta[2] - z, -dx * math.sin(chi) + dy * math.cos(chi)))
+    e = np.array(errors)
+    out = {"scenario": scenario, "speed": speed, "radius": radius, "seconds": seconds, "skip_s": skip_s}
+    for i, name in enumerate(("course_deg", "speed_m_s", "depth_m", "cross_track_m")):
+        out[name] = (float(np.abs(e[:, i]).max()), float(e[:, i].mean()), float(e[:, i].std()))
+    return out
+
+
 def bench_autopilot(steps: int = 30_000, repeats: int = 3) -> dict:
     r = {"steps": steps, "dt_s": 0.02}
     for case in ("idle", "auto", "guided"):
@@ -126,6 +179,7 @@ def bench_autopilot(steps: int = 30_000, repeats: int = 3) -> dict:
     r["autopilot_us"] = (1.0 / r["auto_per_s"] - 1.0 / r["physics_per_s"]) * 1e6
     r["memory_auto"] = _memory("auto", 10_000, 100_000)
     r["memory_guided"] = _memory("guided", 10_000, 100_000)
+    r["tracking"] = [bench_tracking(sc) for sc in ("open_water", SCENARIO)]
     return r
 
 
@@ -162,11 +216,37 @@ def markdown(r: dict) -> str:
         f"| GUIDED with setpoints | {mg['heap_short_kib']:.1f} KiB / {mg['rss_short_kib']} KiB | "
         f"{mg['heap_long_kib']:.1f} KiB / {mg['rss_long_kib']} KiB |",
         "",
-    ])
+    ] + tracking_markdown(r["tracking"]))
+
+
+def tracking_markdown(runs: list[dict]) -> list[str]:
+    t0 = runs[0]
+    lines = [
+        "## Tracking a moving GUIDED target (pos+vel setpoint every 0.5 s)",
+        "",
+        f"A clockwise circle of radius {t0['radius']:.0f} m at {t0['speed']:.1f} m/s with a 1 m / 200 s depth sine, "
+        f"{t0['seconds']:.0f} s, errors of the true state after {t0['skip_s']:.0f} s (the seed paper's Table 3 "
+        "skips 80 beats). Course = direction of the ground track vs the reference velocity (heading differs "
+        "from it by the crab and turn sideslip). Values: max |e| / mean / sd.",
+        "",
+        "| scenario | course (deg) | speed over ground (m/s) | depth (m) | cross-track (m) |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for t in runs:
+        cells = [" / ".join(f"{v:.3f}" for v in t[k]) for k in ("course_deg", "speed_m_s", "depth_m", "cross_track_m")]
+        lines.append(f"| {t['scenario']} | " + " | ".join(cells) + " |")
+    lines += ["", "Paper, Table 3 (pool test, for scale; a different vehicle and outer loop): heading max 2.652 deg, "
+              "mean -0.171, sd 0.652; surge max 0.071 m/s, mean -0.003, sd 0.025; depth max 0.267 m, mean -0.004, "
+              "sd 0.095.", ""]
+    return lines
 
 
 def main() -> int:
     logging.getLogger("sitl").setLevel(logging.ERROR)
+    if "--tracking" in sys.argv:
+        for line in tracking_markdown([bench_tracking(sc) for sc in ("open_water", SCENARIO)]):
+            print(line)
+        return 0
     r = bench_autopilot()
     for key, value in r.items():
         print(f"{key:20s} {value:,.2f}" if isinstance(value, float) else f"{key:20s} {value}")
