@@ -133,3 +133,18 @@ def test_failsafe_status_is_critical(mode):
     sim.plant.faults.leak = True
     sim.step(2)                                                    # sensed, then checked by update()
     assert ap.system_status == MAV_STATE_CRITICAL and ap.status().failsafe.leak
+
+
+def test_invalid_sensor_readings_make_the_outputs_neutral_not_nan():
+    import dataclasses
+    sim = armed_in(make_sim(u=1.5, z=5.0), SubMode.ALT_HOLD)
+    ap = sim.autopilot
+    fly(sim, 2.0)
+    bad = dataclasses.replace(sim.sensors, depth_m=math.nan)
+    cmd = ap.update(sim.time_s, bad)
+    assert (cmd.rudder_rad, cmd.stern_rad, cmd.rpm) == (0.0, 0.0, 0.0)
+    assert ("Sensors invalid: outputs neutral" in [t for _, t in ap.drain_statustext()])
+    ap.update(sim.time_s + 0.02, sim.sensors)
+    cmd = ap.update(sim.time_s + 0.04, sim.sensors)
+    assert all(math.isfinite(v) for v in (cmd.rudder_rad, cmd.stern_rad, cmd.rpm)) and cmd.rpm > 0
+    assert "Sensors valid again" in [t for _, t in ap.drain_statustext()]

@@ -117,6 +117,7 @@ class Autopilot:
         self._guided_reached = False
         self.target_timeout = False
         self._surfaced = False
+        self._sensors_bad = False
         self.speed_override = 0.0
         self._reset_demands()
         self._cmd = (0.0, 0.0, 0.0)
@@ -333,6 +334,9 @@ class Autopilot:
         self._t_last = now
         self._now = now
         s = self._sensors = sensors
+        if not self._sensors_valid(s):
+            self._cmd = (0.0, 0.0, 0.0)
+            return ActuatorCommand(0.0, 0.0, 0.0)
         self._update_sideslip(s, dt)
         pitch_error = (self._ref_pitch - s.pitch_rad) if self._vertical != V_STERN and self.armed else None
         events = self.failsafe.check(now, s, self.cfg, armed=self.armed, manual=self.mode == SubMode.MANUAL,
@@ -346,6 +350,19 @@ class Autopilot:
         rudder, stern, rpm = self._inner_loops(s, dt)
         self._cmd = (rudder, stern, rpm)
         return ActuatorCommand(rudder, stern, rpm)
+
+    def _sensors_valid(self, s) -> bool:
+        """Navigation and attitude must be finite to fly; otherwise the outputs go neutral (one STATUSTEXT)."""
+        ok = (math.isfinite(s.depth_m) and math.isfinite(s.yaw_rad) and math.isfinite(s.pitch_rad)
+              and math.isfinite(s.dvl_u) and math.isfinite(s.nav_x) and math.isfinite(s.nav_y)
+              and math.isfinite(s.q) and math.isfinite(s.r))
+        if not ok and not self._sensors_bad:
+            self._say(MAV_SEVERITY_CRITICAL, "Sensors invalid: outputs neutral")
+        elif ok and self._sensors_bad:
+            self._say(MAV_SEVERITY_NOTICE, "Sensors valid again")
+            self._reset_loops()
+        self._sensors_bad = not ok
+        return ok
 
     def _update_sideslip(self, s, dt: float) -> None:
         """Low-pass estimate of the sideslip over ground beta = atan2(v, u): the crab angle in a current plus
