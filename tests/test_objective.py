@@ -111,17 +111,14 @@ def test_windowed_predictions_match_exact_changes():
     problem = CompressionProblem.from_route(route)
     rng = np.random.default_rng(5)
     mask = random_masks(rng, route.n, 1)[0]
-    ls = LocalSearch(problem)
+    ls = LocalSearch(problem, segment_sizes=(2, 3))
     state = ls.state(mask)
     moves = ls.neighbourhood(state)
     pick = rng.choice(moves.delta.size, 60, replace=False)
     for c in pick:
         trial = mask.copy()
-        for row in (moves.drop[c], moves.drop2[c]):
-            if row >= 0:
-                trial[row] = False
-        if moves.insert[c] >= 0:
-            trial[moves.insert[c]] = True
+        trial[state.knots[moves.r0[c] : moves.r1[c] + 1]] = False
+        trial[moves.inserted(c)] = True
         exact = problem.objective_unbudgeted(trial[None])[0] - state.phi
         # screening accuracy: 1 % of the change plus 5 % of one point's penalty
         assert moves.delta[c] == pytest.approx(exact, abs=1e-2 * abs(exact) + 0.05 * 5e-4)

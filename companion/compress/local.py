@@ -29,6 +29,7 @@ WINDOW = 6  # knots either side of a move; the spline's memory decays ~0.27 per 
 MOVES = ("remove", "add", "shift", "merge")
 IMPROVEMENT_TOL = 1e-9  # smallest predicted gain in Phi that counts as an improvement
 MAX_CANDIDATES_PER_CALL = 20_000  # keeps one windowed batch within a few tens of MB
+MAX_SEGMENT_ROWS = 10  # segment moves enumerate up to 2^10 subsets of the rows between two anchors
 
 
 @dataclass
@@ -47,25 +48,32 @@ class SearchState:
 
 @dataclass
 class Moves:
-    """A batch of candidate moves: the window [qa, qb] (knot positions), the rows dropped (-1: none),
-    the row inserted (-1: none), and the predicted change of Phi."""
+    """A batch of candidate moves. Candidate c re-fits the window of knot positions [qa, qb] after
+    removing the knots at positions r0..r1 (none when r1 < r0) and keeping the rows
+    ``rows[start[c] : start[c] + count[c]]``; ``delta`` is the predicted change of Phi."""
 
     qa: np.ndarray
     qb: np.ndarray
-    drop: np.ndarray
-    drop2: np.ndarray
-    insert: np.ndarray
+    r0: np.ndarray
+    r1: np.ndarray
+    start: np.ndarray
+    count: np.ndarray
+    rows: np.ndarray
     delta: np.ndarray
+
+    def inserted(self, c: int) -> np.ndarray:
+        return self.rows[self.start[c] : self.start[c] + self.count[c]]
 
 
 class LocalSearch:
-    def __init__(self, problem: CompressionProblem, window: int = WINDOW, moves=MOVES) -> None:
+    def __init__(self, problem: CompressionProblem, window: int = WINDOW, moves=MOVES, segment_sizes=()) -> None:
         unknown = set(moves) - set(MOVES)
         if unknown:
             raise ValueError(f"unknown moves {sorted(unknown)}")
         self.problem = problem
         self.window = int(window)
         self.moves = tuple(moves)
+        self.segment_sizes = tuple(segment_sizes)
 
     def state(self, mask) -> SearchState:
         phi, errors, slopes = self.problem.exact_state(mask)
@@ -79,44 +87,55 @@ class LocalSearch:
         K = knots.size
         W = self.window
         a_k = self.problem.weights.a_k
-        parts = []  # (qa, qb, drop, drop2, insert, penalty)
+        parts = []  # (qa, qb, r0, r1, inserted rows (ragged: count, flat rows), penalty)
         interior = np.arange(1, K - 1)
         if active is not None:
             interior = interior[active[knots[interior]]]
-        none = np.full(interior.size, -1)
         if "remove" in self.moves and interior.size:
-            parts.append((interior - W, interior + W, knots[interior], none, none, -a_k))
+            parts.append((interior - W, interior + W, interior, interior, _no_rows(interior.size), -a_k))
         if "shift" in self.moves and interior.size:
             q, j = _rows_between(knots, interior, interior - 1, interior + 1)
-            parts.append((q - W, q + W, knots[q], np.full(q.size, -1), j, 0.0))
+            parts.append((q - W, q + W, q, q, (np.ones(q.size, dtype=int), j), 0.0))
         if "merge" in self.moves:
             pair = interior[interior < K - 2]
             q, j = _rows_between(knots, pair, pair - 1, pair + 2)
-            parts.append((q - W, q + 1 + W, knots[q], knots[q + 1], j, -a_k))
+            parts.append((q - W, q + 1 + W, q, q + 1, (np.ones(q.size, dtype=int), j), -a_k))
         if "add" in self.moves:
             j = np.flatnonzero(~st.mask)
             if active is not None:
                 j = j[active[j]]
             q = np.cumsum(st.mask)[j] - 1  # the kept row before j
-            parts.append((q - W + 1, q + W, np.full(j.size, -1), np.full(j.size, -1), j, a_k))
+            parts.append((q - W + 1, q + W, q + 1, q, (np.ones(j.size, dtype=int), j), a_k))
+        for m in self.segment_sizes:
+            parts.extend(_segment_moves(knots, m, W, a_k, active))
+        return self._predict(st, parts)
+
+    def _predict(self, st: SearchState, parts) -> Moves:
+        knots = st.knots
+        K = knots.size
         if not parts:
             empty = np.zeros(0, dtype=int)
-            return Moves(empty, empty, empty, empty, empty, np.zeros(0))
-        qa, qb, drop, drop2, insert = (np.concatenate([p[i] for p in parts]) for i in range(5))
+            return Moves(empty, empty, empty, empty, empty, empty, empty, np.zeros(0))
+        qa, qb, r0, r1 = (np.concatenate([p[i] for p in parts]) for i in range(4))
+        count = np.concatenate([p[4][0] for p in parts])
+        rows = np.concatenate([p[4][1] for p in parts])
+        start = np.cumsum(count) - count
         np.clip(qa, 0, K - 1, out=qa)
         np.clip(qb, 0, K - 1, out=qb)
-        penalty = np.concatenate([np.full(p[0].size, p[5]) for p in parts])
+        penalty = np.concatenate([np.broadcast_to(p[5], p[0].shape) for p in parts])
         delta = np.empty(qa.size)
         cum = np.concatenate([[0.0], np.cumsum(st.errors)])
         for lo in range(0, qa.size, MAX_CANDIDATES_PER_CALL):
             sl = slice(lo, lo + MAX_CANDIDATES_PER_CALL)
-            windows = _windows(knots, qa[sl], qb[sl], drop[sl], drop2[sl], insert[sl], self.problem.n)
+            first = start[sl][0] if qa[sl].size else 0
+            last = start[sl][-1] + count[sl][-1] if qa[sl].size else 0
+            windows = _windows(knots, qa[sl], qb[sl], r0[sl], r1[sl], count[sl], rows[first:last], self.problem.n)
             left = np.where((qa[sl] > 0)[:, None], st.slopes[qa[sl]], np.nan)
             right = np.where((qb[sl] < K - 1)[:, None], st.slopes[qb[sl]], np.nan)
             new = self.problem.window_errors(windows, left, right)
             old = cum[knots[qb[sl]] + 1] - cum[knots[qa[sl]]]
             delta[sl] = new - old + penalty[sl]
-        return Moves(qa, qb, drop, drop2, insert, delta)
+        return Moves(qa, qb, r0, r1, start, count, rows, delta)
 
     # --- descent ----------------------------------------------------------------------------------
     def descend(self, start, active: np.ndarray | None = None, full_check: bool = True) -> SearchState:
@@ -147,10 +166,10 @@ class LocalSearch:
 
     def _apply(self, st: SearchState, mv: Moves, chosen: np.ndarray) -> SearchState:
         mask = st.mask.copy()
-        drop = np.concatenate([mv.drop[chosen], mv.drop2[chosen]])
-        insert = mv.insert[chosen]
-        mask[drop[drop >= 0]] = False
-        mask[insert[insert >= 0]] = True
+        knots = st.knots
+        for c in chosen:
+            mask[knots[mv.r0[c] : mv.r1[c] + 1]] = False
+            mask[mv.inserted(c)] = True
         return self.state(mask)
 
     def _touched(self, st: SearchState, mv: Moves, chosen: np.ndarray) -> np.ndarray:
@@ -181,18 +200,63 @@ def _rows_between(knots, q, left, right):
     return qq[keep], rows[keep]
 
 
-def _windows(knots, qa, qb, drop, drop2, insert, n):
+def _no_rows(size: int):
+    return np.zeros(size, dtype=int), np.zeros(0, dtype=int)
+
+
+def _windows(knots, qa, qb, r0, r1, count, rows, n):
     """Flat sorted knot rows and block sizes of each candidate's window after its move."""
     length = qb - qa + 1
     cand = np.repeat(np.arange(qa.size), length)
-    rows = knots[np.repeat(qa, length) + _ranges(length)]
-    keep = (rows != np.repeat(drop, length)) & (rows != np.repeat(drop2, length))
-    rows, cand = rows[keep], cand[keep]
-    adds = np.flatnonzero(insert >= 0)
-    rows = np.concatenate([rows, insert[adds]])
-    cand = np.concatenate([cand, adds])
-    order = np.argsort(cand * (n + 1) + rows, kind="stable")
-    return rows[order], np.bincount(cand, minlength=qa.size)
+    pos = np.repeat(qa, length) + _ranges(length)
+    keep = (pos < np.repeat(r0, length)) | (pos > np.repeat(r1, length))
+    flat = np.concatenate([knots[pos[keep]], rows])
+    cand = np.concatenate([cand[keep], np.repeat(np.arange(qa.size), count)])
+    order = np.argsort(cand * (n + 1) + flat, kind="stable")
+    return flat[order], np.bincount(cand, minlength=qa.size)
+
+
+def _subset_table(length: int, sizes) -> tuple[np.ndarray, np.ndarray]:
+    """All subsets of range(length) with a size in ``sizes``: (bool table (S, length), sizes (S,))."""
+    bits = (np.arange(2**length)[:, None] >> np.arange(length)[None, :]) & 1
+    total = bits.sum(axis=1)
+    pick = np.isin(total, list(sizes))
+    return bits[pick].astype(bool), total[pick]
+
+
+_SUBSETS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _segment_moves(knots, m: int, W: int, a_k: float, active):
+    """Re-choose the m knots between two kept anchors: every subset of the rows between the anchors
+    with m-1, m or m+1 rows (spans of at most MAX_SEGMENT_ROWS rows)."""
+    K = knots.size
+    q = np.arange(1, K - m)  # first replaced knot position; anchors at q-1 and q+m
+    if active is not None:
+        q = q[active[knots[q]]]
+    span = knots[q + m] - knots[q - 1] - 1
+    parts = []
+    for length in np.unique(span):
+        if length > MAX_SEGMENT_ROWS or length < max(m - 1, 1):
+            continue
+        key = (int(length), m)
+        if key not in _SUBSETS:
+            _SUBSETS[key] = _subset_table(int(length), (m - 1, m, m + 1))
+        table, sizes = _SUBSETS[key]
+        qs = q[span == length]
+        lo = knots[qs - 1] + 1  # first row between the anchors
+        # every segment x every subset; skip the subset equal to the current knots
+        cur = np.zeros((qs.size, length), dtype=bool)
+        for i in range(m):
+            cur[np.arange(qs.size), knots[qs + i] - lo] = True
+        same = (table[None, :, :] == cur[:, None, :]).all(axis=2)
+        seg, sub = np.nonzero(~same)
+        sel = table[sub]
+        cnt = sizes[sub]
+        rows = (lo[seg][:, None] + np.arange(length)[None, :])[sel]
+        qq = qs[seg]
+        parts.append((qq - 1 - W, qq + m + W, qq, qq + m - 1, (cnt, rows), a_k * (cnt - m)))
+    return parts
 
 
 def _disjoint_improving(mv: Moves) -> np.ndarray:

@@ -177,8 +177,9 @@ class CompressionProblem:
 
     def objective_unbudgeted(self, masks: np.ndarray) -> np.ndarray:
         """Phi for each mask row, not counted (for tests and final reporting)."""
-        errors = self._mask_point_errors(masks)
-        return errors.sum(axis=1) + self.weights.a_k * masks.sum(axis=1)
+        masks = np.atleast_2d(masks)
+        block, _, err, counts = self._mask_errors(masks)
+        return np.bincount(block, weights=err, minlength=len(masks)) + self.weights.a_k * counts
 
     def mask_from_indices(self, indices) -> np.ndarray:
         mask = np.zeros(self.n, dtype=bool)
@@ -187,23 +188,33 @@ class CompressionProblem:
         return mask
 
     def point_errors(self, mask) -> np.ndarray:
-        """Per-point error terms of eq. (33) for one subset (not counted)."""
-        return self._mask_point_errors(np.atleast_2d(mask))[0]
+        """Per-point error terms of eq. (33) for one subset (not counted; zero at the knots)."""
+        _, points, err, _ = self._mask_errors(np.atleast_2d(mask)[:1])
+        out = np.zeros(self.n)
+        out[points] = err
+        return out
 
     # --- the stacked spline engine ----------------------------------------------------------------
-    def _mask_point_errors(self, masks: np.ndarray) -> np.ndarray:
-        """(B, n) per-point error terms for full subsets given as masks."""
+    def _mask_errors(self, masks: np.ndarray):
+        """Error terms at every non-knot row of every subset: (block, row, error, knot counts)."""
         rows, knots = np.nonzero(masks)
         counts = np.bincount(rows, minlength=len(masks))
         ends = np.cumsum(counts)
-        coefs, _ = self._fit(knots, ends - counts, ends - 1)
-        # piece of each point: the last knot at or before it, but never the block's final knot
-        piece = np.cumsum(masks, axis=1) - 1
-        np.minimum(piece, (counts - 2)[:, None], out=piece)
-        piece += (ends - counts)[:, None]
-        return self._errors_at(coefs, knots, piece.ravel(), np.tile(np.arange(self.n), len(masks))).reshape(
-            masks.shape
-        )
+        block, points, err = self._block_errors(knots, ends - counts, ends - 1)
+        return block, points, err, counts
+
+    def _block_errors(self, knots, first, last, left_slope=None, right_slope=None):
+        """Fit the stacked blocks and evaluate eq. (33)'s error terms at the rows between their knots
+        (the knots themselves are interpolated exactly and skipped): (block, row, error)."""
+        coefs, _ = self._fit(knots, first, last, left_slope, right_slope)
+        gap = np.diff(knots) - 1  # rows strictly inside each piece
+        gap[last[:-1]] = 0  # no piece across two blocks
+        np.maximum(gap, 0, out=gap)
+        piece = np.repeat(np.arange(gap.size), gap)
+        points = knots[piece] + 1 + (np.arange(piece.size) - np.repeat(np.cumsum(gap) - gap, gap))
+        sizes = last - first + 1
+        block_of_knot = np.repeat(np.arange(sizes.size), sizes)
+        return block_of_knot[piece], points, self._errors_at(coefs, knots, piece, points)
 
     def _fit(self, knots, first, last, left_slope=None, right_slope=None):
         """Cubic pieces for stacked blocks of knots (rows first[b]..last[b] of ``knots``).
@@ -299,19 +310,7 @@ class CompressionProblem:
         if self._admit(len(sizes)) < len(sizes):
             raise BudgetExhausted("evaluation budget")  # a part of a neighbourhood is of no use
         ends = np.cumsum(sizes)
-        first = ends - sizes
-        last = ends - 1
-        coefs, _ = self._fit(knots, first, last, left_slope, right_slope)
-        lo = knots[first]
-        hi = knots[last]
-        npts = hi - lo + 1
-        block = np.repeat(np.arange(len(sizes)), npts)
-        points = np.arange(npts.sum()) - np.repeat(np.cumsum(npts) - npts, npts) + np.repeat(lo, npts)
-        # piece: global knot row at or before the point, never the block's last row
-        key_knots = np.repeat(np.arange(len(sizes)), sizes) * (self.n + 1) + knots
-        piece = np.searchsorted(key_knots, block * (self.n + 1) + points, side="right") - 1
-        np.minimum(piece, np.repeat(last - 1, npts), out=piece)
-        err = self._errors_at(coefs, knots, piece, points)
+        block, _, err = self._block_errors(knots, ends - sizes, ends - 1, left_slope, right_slope)
         self.evaluations += len(sizes)
         return np.bincount(block, weights=err, minlength=len(sizes))
 
@@ -324,8 +323,11 @@ class CompressionProblem:
         self._admit(1)
         knots = np.flatnonzero(mask)
         coefs, slopes = self._fit(knots, np.array([0]), np.array([knots.size - 1]))
-        piece = np.minimum(np.cumsum(mask) - 1, knots.size - 2)
-        errors = self._errors_at(coefs, knots, piece, np.arange(self.n))
+        gap = np.diff(knots) - 1
+        piece = np.repeat(np.arange(gap.size), gap)
+        points = np.flatnonzero(~mask)
+        errors = np.zeros(self.n)
+        errors[points] = self._errors_at(coefs, knots, piece, points)
         phi = float(errors.sum() + self.weights.a_k * knots.size)
         self._record(mask[None, :], np.array([phi]))
         return phi, errors, slopes
