@@ -143,6 +143,29 @@ def test_scalar_equations_match_fossen_matrix_form(remus):
         assert np.allclose(ours[3:7], q_rate, atol=1e-7)
 
 
+def test_horizontal_plane_with_munk_terms_is_seed_eq_13(remus):
+    """Restricted to the horizontal plane (w = p = q = 0, level), with the added-mass Munk terms on and the
+    CG at the CO, the 6-DOF model's inertial and Coriolis part is the seed's 3-DOF eq. (13):
+    (m - Xu.) u. + (a2 - m v) r = 0, (m - Yv.) v. + (m u - a1) r = 0, (Iz - Nr.) r. + a1 v - a2 u = 0,
+    with a1 = Xu. u, a2 = Yv. v (eq. 7), Xu. = -A11, Yv. = -A22; damping and thrust switched off here."""
+    inertial = with_changes(remus, munk_moments=True, cg_m=(0.0, 0.0, 0.0), axial_drag_coefficient=0.0,
+                            cross_flow_strips=False, surge_time_constant_s=1e15, sway_time_constant_s=1e15,
+                            heave_time_constant_s=1e15, yaw_time_constant_s=1e15)
+    model = VehicleModel(inertial)
+    m = inertial.mass_kg
+    A11, A22, A66 = model.MA[0, 0], model.MA[1, 1], model.MA[5, 5]
+    Iz = model.MRB[5, 5]
+    rng = np.random.default_rng(13)
+    for u, v, r in rng.uniform([0.5, -0.4, -0.3], [2.5, 0.4, 0.3], (10, 3)):
+        state = np.array([0, 0, 20.0, *euler_to_quaternion(0, 0, rng.uniform(-3, 3)), u, v, 0, 0, 0, r])
+        d = model.derivative(state, 0.0, 0.0, 0.0)
+        a1, a2 = -A11 * u, -A22 * v
+        assert d[7] == pytest.approx(-(a2 - m * v) * r / (m + A11), rel=1e-9, abs=1e-12)
+        assert d[8] == pytest.approx(-(m * u - a1) * r / (m + A22), rel=1e-9, abs=1e-12)
+        assert d[12] == pytest.approx(-(a1 * v - a2 * u) / (Iz + A66), rel=1e-9, abs=1e-12)
+        assert d[2] == 0.0 and abs(d[9]) < 1e-12                         # stays in the plane
+
+
 def test_quaternion_and_euler_attitudes_agree():
     rng = np.random.default_rng(8)
     for phi, theta, psi in rng.uniform([-3.1, -1.5, -3.1], [3.1, 1.5, 3.1], (50, 3)):
