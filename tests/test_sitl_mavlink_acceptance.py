@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -161,35 +162,46 @@ def test_mavproxy_connects_fetches_params_and_lists_mission(start_sitl, tmp_path
     lat, lon = home.lat / 1e7, home.lon / 1e7
     _upload_mission(m, [(lat + 0.0005, lon, -5.0), (lat + 0.0005, lon + 0.0005, -8.0), (lat, lon, -3.0)])
     m.close()
-    # no ftp module: the SITL has no MAVLink FTP, and MAVProxy would wait for its timeout before PARAM_REQUEST_LIST
-    cmd = [os.path.join(BIN, "mavproxy.py"), "--master", f"tcp:127.0.0.1:{port}", "--non-interactive",
-           "--default-modules", "param,wp,mode,cmdlong,misc,arm",
-           "--source-system", "253", "--cmd", "wp list"]
+    # no ftp module: the SITL has no MAVLink FTP, and MAVProxy would wait for its timeout before PARAM_REQUEST_LIST.
+    # Commands are typed on stdin once the parameters are in, as a user would (--cmd runs before the link is up).
+    cmd = [os.path.join(BIN, "mavproxy.py"), "--master", f"tcp:127.0.0.1:{port}", "--source-system", "253",
+           "--default-modules", "param,wp,mode,cmdlong,misc,arm"]
     proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            stdin=subprocess.DEVNULL)
-    lines = []
+                            stdin=subprocess.PIPE)
+    lines: list[str] = []
+    typed = False
     try:
-        deadline = time.monotonic() + 40
         os.set_blocking(proc.stdout.fileno(), False)
-        got_params = got_wps = False
-        while time.monotonic() < deadline and not (got_params and got_wps):
-            chunk = proc.stdout.readline()
+        deadline = time.monotonic() + 40
+        buf = ""
+        while time.monotonic() < deadline:
+            try:
+                chunk = os.read(proc.stdout.fileno(), 65536)
+            except BlockingIOError:
+                chunk = b""
             if not chunk:
                 time.sleep(0.05)
                 continue
-            lines.append(chunk.rstrip())
-            got_params |= "Received" in chunk and "parameters" in chunk
-            got_wps |= chunk.startswith("Saved 3 waypoints") or "Requesting 3 waypoints" in chunk
+            buf += chunk.decode(errors="replace")
+            *done, buf = buf.split("\n")
+            lines.extend(done)
+            text = "\n".join(lines + [buf])
+            if not typed and re.search(r"Received \d+ parameters", text):
+                proc.stdin.write("wp list\nparam show FS_GCS_TIMEOUT\n")
+                proc.stdin.flush()
+                typed = True
+            if "Saved 3 waypoints" in text and re.search(r"FS_GCS_TIMEOUT\s+\d", text):
+                break
     finally:
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        proc.kill()  # interactive MAVProxy takes its time over SIGTERM; it is only a client
+        proc.wait(5)
+    lines.append(buf)
     out = "\n".join(lines)
     assert "Detected vehicle 1:1" in out, out
-    assert got_params, out
-    assert got_wps, out
+    params = re.search(r"Received (\d+) parameters", out)
+    assert params and int(params.group(1)) > 20, out
+    assert "Requesting 3 waypoints" in out and "Saved 3 waypoints" in out, out
+    assert re.search(r"FS_GCS_TIMEOUT\s+5", out), out
 
 
 MAVSDK_CLIENT = textwrap.dedent("""
