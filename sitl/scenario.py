@@ -22,6 +22,7 @@ Units are in the key names; angles in degrees clockwise from north (edges), radi
 
 from __future__ import annotations
 
+import copy
 import importlib.resources
 import logging
 import math
@@ -57,8 +58,13 @@ class Scenario:
     origin: tuple[float, float, float] | None = None      # (lat, lon, alt) of the NED origin, if given
 
     def make_plant(self, vehicle: VehicleParams | None = None) -> Plant:
-        """A Plant at the scenario's start, with its water, sensors and fault schedule."""
-        return Plant(vehicle or load_vehicle(self.vehicle), self.environment, dt=self.dt, seed=self.seed,
+        """A Plant at the scenario's start, with its water, sensors and fault schedule.
+
+        Each plant gets its own copy of the environment (the turbulence process has state), so plants made
+        from one scenario run independently and, with the same seed, identically.
+        """
+        return Plant(vehicle or load_vehicle(self.vehicle), copy.deepcopy(self.environment), dt=self.dt,
+                     seed=self.seed,
                      eta0=self.eta0, nu0=self.nu0, sensor_config=self.sensor_config, fault_schedule=self.faults)
 
 

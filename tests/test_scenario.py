@@ -55,6 +55,17 @@ def test_default_starts_at_the_first_point_of_the_builtin_route():
     assert scenario.origin[:2] == pytest.approx((mission.origin.lat, mission.origin.lon))
 
 
+def test_plants_from_one_scenario_are_independent_and_identical():
+    scenario = load_scenario("pool")
+    a, b = scenario.make_plant(), scenario.make_plant()
+    for _ in range(300):
+        a.step(ActuatorCommand(rpm=1000.0))
+    for _ in range(300):
+        b.step(ActuatorCommand(rpm=1000.0))
+    assert a.sense() == b.sense()
+    assert a.environment is not b.environment
+
+
 def test_fault_schedule_from_file_reaches_the_plant():
     plant = load_scenario("propeller_failure").make_plant()
     plant.run(ActuatorCommand(rpm=1200.0), 59.0)
