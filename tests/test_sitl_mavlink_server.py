@@ -242,6 +242,64 @@ def test_tcp_out_endpoint_connects_to_a_server():
         listener.close()
 
 
+def test_udpin_endpoint_gives_each_peer_its_own_link():
+    import socket as so
+
+    from tests.conftest import free_port
+
+    port = free_port(so.SOCK_DGRAM)
+    srv = make_server(listen=[EndpointSpec("udpin", "127.0.0.1", port)])
+    peers = [so.socket(so.AF_INET, so.SOCK_DGRAM) for _ in range(2)]
+    try:
+        srv.open()
+        for i, p in enumerate(peers):
+            p.settimeout(5)
+            enc = mavlink2.MAVLink(None, srcSystem=240 + i, srcComponent=190)
+            p.sendto(bytes(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(enc)), ("127.0.0.1", port))
+        deadline = time.monotonic() + 5
+        while len(srv.links) < 2 and time.monotonic() < deadline:
+            srv.poll(0.01)
+        for _ in range(60):
+            srv.step_once()
+        assert len(srv.links) == 2
+        for p in peers:
+            msgs = mavlink2.MAVLink(None).parse_buffer(p.recv(65536)) or []
+            assert msgs and msgs[0].get_srcSystem() == 1
+    finally:
+        srv.close()
+        for p in peers:
+            p.close()
+
+
+def test_params_file_persists_across_restarts_and_bad_files_are_one_line(tmp_path):
+    from protocols.errors import InputError
+    from sitl.cli import build_parser, build_server
+    from tests.conftest import free_port
+
+    path = tmp_path / "vehicle.parm"
+
+    def start(*extra):
+        args = build_parser().parse_args(["--listen", f"tcp:127.0.0.1:{free_port()}", "--lockstep",
+                                          "--params", str(path), *extra])
+        return build_server(args)
+    srv = start("--link-loss", "12.5")
+    try:
+        c = Client(srv)
+        c.send(mavlink2.MAVLink_param_set_message(1, 1, b"SIM_LINK_DUP", 3.0, 9))
+        assert srv.sim.params.get("SIM_LINK_LOSS") == 12.5  # the CLI flag set the parameter
+    finally:
+        srv.close()
+    srv = start()
+    try:
+        assert srv.sim.params.get("SIM_LINK_DUP") == 3.0 and srv.fault_config.dup_pct == 3.0
+    finally:
+        srv.close()
+    path.write_text("SIM_LINK_DUP,3\nFS_GCS_TIMEOUT,banana\n")
+    with pytest.raises(InputError) as err:
+        start()
+    assert str(err.value).startswith(f"{path}:2") and "\n" not in str(err.value)
+
+
 def test_messages_for_another_system_are_ignored(server):
     c = Client(server)
     c.send(mavlink2.MAVLink_command_long_message(42, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
