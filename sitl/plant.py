@@ -245,17 +245,21 @@ class Plant:
 
     # -- integration ----------------------------------------------------------------------------------
     def _actuator_targets(self, command: ActuatorCommand) -> tuple[float, float, float]:
-        values = (command.rudder_rad, command.stern_rad, command.rpm)
-        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
+        raw = (command.rudder_rad, command.stern_rad, command.rpm)
+        try:
+            values = tuple(float(v) for v in raw)
+        except (TypeError, ValueError):
+            values = (math.nan,)
+        if not all(math.isfinite(v) for v in values):
             if not self._bad_command_logged:
-                log.warning("rejected non-finite actuator command %r; holding the actuators", values)
+                log.warning("rejected non-finite actuator command %r; holding the actuators", raw)
                 self._bad_command_logged = True
             return tuple(self._act.tolist())
         lim_r, lim_s, lim_n = self._limits
         f = self.faults
-        return (_clip(float(values[0]), lim_r) if f.rudder_jammed_rad is None else _clip(f.rudder_jammed_rad, lim_r),
-                _clip(float(values[1]), lim_s) if f.stern_jammed_rad is None else _clip(f.stern_jammed_rad, lim_s),
-                0.0 if f.propeller_failed else _clip(float(values[2]), lim_n))
+        return (_clip(values[0], lim_r) if f.rudder_jammed_rad is None else _clip(f.rudder_jammed_rad, lim_r),
+                _clip(values[1], lim_s) if f.stern_jammed_rad is None else _clip(f.stern_jammed_rad, lim_s),
+                0.0 if f.propeller_failed else _clip(values[2], lim_n))
 
     def _apply_due_faults(self) -> None:
         schedule = self.fault_schedule
@@ -286,8 +290,8 @@ class Plant:
         if f.leak and f.leak_rate_kg_s:
             self._leaked_kg += f.leak_rate_kg_s * dt
         W = (self.vehicle.mass_kg + self._leaked_kg) * self.vehicle.g_m_s2
-        self._s = rk4_step(s, self._act, target[0], target[1], target[2], self._lag_half, self._lag_full, self._max_step,
-                           water[0], water[1], water[2], W, dt, self._constants)
+        self._s = rk4_step(s, self._act, target[0], target[1], target[2], self._lag_half, self._lag_full,
+                           self._max_step, water[0], water[1], water[2], W, dt, self._constants)
         self._steps += 1
         self.t = self._steps * dt
         self._update_eta()

@@ -377,6 +377,8 @@ def test_non_finite_command_is_rejected_and_actuators_hold(remus, caplog):
     plant.step(ActuatorCommand(rudder_rad=float("nan"), rpm=800.0))
     assert np.all(np.isfinite(plant.eta)) and np.allclose(plant.actuators, before, atol=1e-12)
     assert "non-finite" in caplog.text
+    plant.step(ActuatorCommand(rudder_rad=np.float32(0.2), stern_rad=np.int64(0), rpm=np.float64(900.0)))
+    assert plant.actuators[0] > before[0]                            # numpy scalars are fine
 
 
 def test_positive_stern_plane_dives(remus):
