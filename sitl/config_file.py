@@ -7,6 +7,7 @@ clear line and never a traceback.
 
 from __future__ import annotations
 
+import importlib.resources
 import math
 import re
 from pathlib import Path
@@ -16,6 +17,24 @@ from protocols.errors import InputError
 from protocols.mission_config import parse_toml_document
 
 _REQUIRED = object()
+
+
+def builtin_names(folder: str) -> list[str]:
+    """Names of the built-in TOML files in ``sitl/<folder>/``."""
+    directory = importlib.resources.files("sitl") / folder
+    return sorted(p.name[:-5] for p in directory.iterdir() if p.name.endswith(".toml"))
+
+
+def resolve_config_path(name_or_path: str, folder: str, kind: str) -> Path:
+    """A file path as given (contains ``/`` or ends in ``.toml``), else the built-in ``sitl/<folder>/NAME.toml``;
+    an unknown built-in name is an InputError listing the known ones."""
+    if "/" in name_or_path or name_or_path.endswith(".toml"):
+        return Path(name_or_path)
+    resource = importlib.resources.files("sitl") / folder / f"{name_or_path}.toml"
+    if not resource.is_file():
+        raise InputError(name_or_path, None, None,
+                         f"no such {kind}; built-in {kind}s: {', '.join(builtin_names(folder))}")
+    return Path(str(resource))
 
 
 def read_toml(path: str | Path) -> "ConfigTable":

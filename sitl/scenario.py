@@ -23,7 +23,6 @@ Units are in the key names; angles in degrees clockwise from north (edges), radi
 from __future__ import annotations
 
 import copy
-import importlib.resources
 import logging
 import math
 from dataclasses import dataclass, field
@@ -31,8 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from protocols.errors import InputError
-from sitl.config_file import ConfigTable, read_toml
+from sitl.config_file import ConfigTable, builtin_names, read_toml, resolve_config_path
 from sitl.environment import (Current, CurrentLayer, Environment, FlatSeabed, GaussMarkovTurbulence, GridSeabed,
                               VentPlume)
 from sitl.plant import DEFAULT_DT_S, FAULT_KINDS, FaultEvent, Plant
@@ -69,20 +67,12 @@ class Scenario:
 
 
 def scenario_names() -> list[str]:
-    folder = importlib.resources.files("sitl") / "scenarios"
-    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+    return builtin_names("scenarios")
 
 
 def load_scenario(name_or_path: str = "default") -> Scenario:
-    """Load a built-in scenario by name or a scenario TOML file by path."""
-    if "/" in name_or_path or name_or_path.endswith(".toml"):
-        path = Path(name_or_path)
-    else:
-        resource = importlib.resources.files("sitl") / "scenarios" / f"{name_or_path}.toml"
-        if not resource.is_file():
-            raise InputError(name_or_path, None, None,
-                             f"no such scenario; built-in scenarios: {', '.join(scenario_names())}")
-        path = Path(str(resource))
+    """Load a built-in scenario by name (``sitl/scenarios/NAME.toml``) or a scenario TOML file by path."""
+    path = resolve_config_path(name_or_path, "scenarios", "scenario")
     return scenario_from_table(read_toml(path))
 
 

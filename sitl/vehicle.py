@@ -28,7 +28,6 @@ starboard, psi increasing); positive stern-plane delta_s gives a negative pitch 
 from __future__ import annotations
 
 import dataclasses
-import importlib.resources
 import logging
 import math
 from dataclasses import dataclass
@@ -42,8 +41,7 @@ except ImportError:                    # pragma: no cover - numba is a declared 
     def njit(*args, **kwargs):
         return args[0] if args and callable(args[0]) else (lambda f: f)
 
-from protocols.errors import InputError
-from sitl.config_file import ConfigTable, read_toml
+from sitl.config_file import ConfigTable, builtin_names, read_toml, resolve_config_path
 
 log = logging.getLogger(__name__)
 
@@ -134,25 +132,17 @@ class VehicleParams:
         return self.buoyancy_kg * self.g_m_s2
 
 
-def _builtin_vehicle_path(name: str) -> Path | None:
-    resource = importlib.resources.files("sitl") / "vehicles" / f"{name}.toml"
-    return Path(str(resource)) if resource.is_file() else None
+def _builtin_vehicle_path(name: str) -> Path:
+    return resolve_config_path(name, "vehicles", "vehicle")
 
 
 def vehicle_names() -> list[str]:
-    folder = importlib.resources.files("sitl") / "vehicles"
-    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+    return builtin_names("vehicles")
 
 
 def load_vehicle(name_or_path: str = "remus100") -> VehicleParams:
     """Load a vehicle TOML: a built-in name (``sitl/vehicles/NAME.toml``) or a file path. Bad file -> InputError."""
-    if "/" in name_or_path or name_or_path.endswith(".toml"):
-        path = Path(name_or_path)
-    else:
-        path = _builtin_vehicle_path(name_or_path)
-        if path is None:
-            raise InputError(name_or_path, None, None,
-                             f"no such vehicle; built-in vehicles: {', '.join(vehicle_names())}")
+    path = resolve_config_path(name_or_path, "vehicles", "vehicle")
     root = read_toml(path)
     params = _params_from_toml(root)
     log.debug("loaded vehicle %s from %s", params.name, path)
