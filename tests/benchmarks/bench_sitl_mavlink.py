@@ -154,6 +154,35 @@ def bench_latency() -> dict:
             "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
+def bench_processing() -> dict:
+    """The SITL's own share of the latency: bytes in -> COMMAND_ACK frame out, in process (no sockets)."""
+    from sitl.clock import SimClock
+    from sitl.mavlink.server import SitlServer
+    from sitl.simulator import Simulator
+
+    sim = Simulator("default")
+    server = SitlServer(sim, clock=SimClock(dt=sim.dt, speed=1.0))
+    sim.params.set("FS_GCS_ENABLE", 0)
+    out: list[bytes] = []
+    link = server.attach_link("bench", out.append)
+    enc = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+    frames = [bytes(mavlink2.MAVLink_command_long_message(1, 1, 400, 0, 1.0 if i % 2 == 0 else 0.0,
+                                                          0 if i % 2 == 0 else 21196, 0, 0, 0, 0, 0).pack(enc))
+              for i in range(LATENCY_COMMANDS)]
+    lat = []
+    for i, frame in enumerate(frames):
+        if i % 4 == 0:
+            server.step_once()  # interleave physics and telemetry as the loop does
+        out.clear()
+        t0 = time.perf_counter()
+        server.deliver(link, frame)
+        lat.append((time.perf_counter() - t0) * 1000.0)
+        assert out, "no COMMAND_ACK"
+    server.close()
+    a = np.array(lat)
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
 def main() -> None:
     lock = bench_lockstep()
     print(f"lockstep: {lock['sim_s']:.0f} SITL s in {lock['wall_s']:.2f} s wall = {lock['speed']:.0f}x real time "
@@ -161,9 +190,13 @@ def main() -> None:
           f"{lock['bytes_received']} bytes read by the client)")
     paced = bench_paced()
     print(f"--speed {paced['target']:g}: achieved {paced['achieved']:.3f}x")
+    proc_t = bench_processing()
+    print(f"in-process command handling: p50 {proc_t['p50']:.3f} ms, p99 {proc_t['p99']:.3f} ms, "
+          f"max {proc_t['max']:.3f} ms")
+    load = os.getloadavg()[0]
     lat = bench_latency()
     print(f"real time command->ACK latency over {lat['n']} commands: p50 {lat['p50']:.3f} ms, "
-          f"p95 {lat['p95']:.3f} ms, p99 {lat['p99']:.3f} ms, max {lat['max']:.3f} ms")
+          f"p95 {lat['p95']:.3f} ms, p99 {lat['p99']:.3f} ms, max {lat['max']:.3f} ms (load average {load:.2f})")
     os.makedirs(os.path.dirname(RESULTS), exist_ok=True)
     with open(RESULTS, "w") as fh:
         fh.write(textwrap.dedent(f"""\
@@ -177,10 +210,13 @@ def main() -> None:
             | lockstep (`--lockstep`), default ArduSub streams, 1 TCP client reading everything | **{lock['speed']:.0f}x** real time ({lock['steps_per_s']:.0f} steps/s of 0.02 s; {lock['sim_s']:.0f} SITL s in {lock['wall_s']:.2f} s) | >= 50x |
             | telemetry volume in lockstep | {lock['msgs_per_sim_s']:.1f} messages per SITL second, {lock['bytes_received']} bytes received | |
             | `--speed {paced['target']:g}` pacing | {paced['achieved']:.3f}x achieved | {paced['target']:g}x |
-            | real time, command -> COMMAND_ACK ({lat['n']} arm/disarm commands, loopback TCP) | p50 {lat['p50']:.3f} ms, p95 {lat['p95']:.3f} ms, **p99 {lat['p99']:.3f} ms**, max {lat['max']:.3f} ms | p99 < 5 ms |
+            | real time, command -> COMMAND_ACK ({lat['n']} arm/disarm commands, loopback TCP, pymavlink client) | p50 {lat['p50']:.3f} ms, p95 {lat['p95']:.3f} ms, **p99 {lat['p99']:.3f} ms**, max {lat['max']:.3f} ms | p99 < 5 ms |
+            | the SITL's own share: bytes in -> COMMAND_ACK frame out, in process | p50 {proc_t['p50']:.3f} ms, p99 {proc_t['p99']:.3f} ms, max {proc_t['max']:.3f} ms | |
 
-            The latency is measured from the client's `send()` to the parsed COMMAND_ACK, so it includes the
-            client's own pymavlink decoding of the telemetry that arrives in between.
+            The loopback latency is measured from the client's `send()` to the parsed COMMAND_ACK, so it includes
+            the client's own pymavlink decoding of the telemetry that arrives in between and the OS scheduling of
+            two processes on 2 cores; the load average when it started was {load:.2f} (other jobs on the
+            machine). The in-process row is the server's processing alone.
             """))
     print(f"wrote {RESULTS}")
 
