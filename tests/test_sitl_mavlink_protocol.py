@@ -7,6 +7,8 @@ import hashlib
 import math
 
 import pytest
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from protocols.errors import InputError
@@ -198,6 +200,21 @@ def test_link_survives_garbage_truncation_and_unknown_ids():
     kinds = [m.get_type() for m in msgs]
     assert kinds[-2:] == ["HEARTBEAT", "PING"]
     assert link.stats.bad_data > 0
+
+
+@settings(max_examples=300, deadline=None)
+@example(noise=b"\xfd\xff\x00", split=700)  # a false v2 header claiming 255 bytes right before good frames
+@example(noise=b"\xfe\xff", split=3)
+@given(noise=st.binary(max_size=600), split=st.integers(min_value=0, max_value=700))
+def test_link_recovers_every_good_frame_after_any_noise(noise, split):
+    """Whatever line noise precedes them, and however the bytes are chunked, good frames come through."""
+    link, _ = _link()
+    hb = frame(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+    ping = frame(mavlink2.MAVLink_ping_message(1, 2, 0, 0))
+    stream = noise + hb + ping + hb
+    msgs = link.receive_bytes(stream[:split], 0.0) + link.receive_bytes(stream[split:], 0.0)
+    kinds = [m.get_type() for m in msgs]
+    assert kinds[-3:] == ["HEARTBEAT", "PING", "HEARTBEAT"]
 
 
 def test_signing_rejects_unsigned_commands_accepts_heartbeat_and_signed():
