@@ -114,15 +114,15 @@ class ISMA(Optimizer):
     def _inner_step(self, problem, enc, rng, k, it, max_iter, elite, elite_fit, worst_fit, last_fit, mu, sigma):
         p = self.p
         n_o, D = elite.shape
-        x, x_a, x_b = sample_truncated_gaussian(rng, mu, sigma, count=3)
         a, b = sma_a(it, max_iter), sma_b(it, max_iter)
         weight = sma_weights(last_fit, elite_fit, worst_fit, rng, rng.random(n_o) < p.wig)  # eq. (32)
         prob = np.tanh(np.abs(last_fit - elite_fit))  # eq. (20)
-        vb = rng.uniform(-a, a, (n_o, D))
-        vc = rng.uniform(-b, b, (n_o, D))
-        approach = elite + vb * (weight[:, None] * x_a - x_b)  # eq. (19)
-        contract = vc * x  # eq. (23)
-        cand = np.where(rng.random((n_o, D)) < prob[:, None], approach, contract)
+        near = rng.random((n_o, D)) < prob[:, None]  # components that approach the elite
+        cand = rng.uniform(-b, b, (n_o, D)) * sample_truncated_gaussian(rng, mu, sigma)  # eq. (23)
+        if near.any():  # eq. (19), x_A and x_B drawn from the PV only where they are used
+            i, d = np.nonzero(near)
+            x_a, x_b = sample_truncated_gaussian(rng, mu[i, d], sigma[i, d], count=2)
+            cand[i, d] = elite[i, d] + rng.uniform(-a, a, i.size) * (weight[i] * x_a - x_b)
         levy = rng.random(n_o) < p.z2
         if levy.any():  # eq. (27) in place of the random move of eq. (25)
             cand[levy] = elite[levy] + p.alpha2 * levy_steps(rng, (int(levy.sum()), D))
