@@ -18,8 +18,8 @@ The material part is measured by sampling the water where the previous sample's 
 plume is thus pushed up gradually by drag and lift, not lifted instantly.
 
 Actuators: the command is saturated to the fin and rpm limits, then each actuator follows a first-order
-lag (time constants from the vehicle file), optionally slew-rate limited (``max_rate_*`` keys). The lag is solved exactly over the step, so the RK4 stages see
-the actuator at t, t + dt/2 and t + dt. Faults: a failed propeller spins down to 0 rpm whatever it is
+lag (time constants from the vehicle file), optionally slew-rate limited (``max_rate_*`` keys). The lag
+is solved exactly over the step, so the RK4 stages see the actuator at t, t + dt/2 and t + dt. Faults: a failed propeller spins down to 0 rpm whatever it is
 told; a jammed fin holds its angle; a leak raises the sensors' leak flag and, with a rate, adds weight.
 
 ``psi`` in ``eta`` is continuous (not wrapped); the sensors report yaw wrapped to [-pi, pi).

@@ -4,8 +4,8 @@
     M nu_r_dot + C_RB(nu_r) nu_r + C_A(nu_r) nu_r + D(nu_r) nu_r + g(eta) = tau      eq. (1), (5)-(12)
 
 Every hydrodynamic term uses the velocity relative to the water nu_r = nu - nu_c (Fossen 2021, the
-relative-velocity model; exact for an irrotational current that is constant in NED over a step). The vehicle is under-actuated
-(seed Properties III-IV): the propeller gives surge force X (and a small roll moment K), the tail rudder a
+relative-velocity model; exact for an irrotational current that is constant in NED over a step). The
+vehicle is under-actuated (seed Properties III-IV): the propeller gives surge force X (and a small roll moment K), the tail rudder a
 sway force and yaw moment N, the stern planes a heave force and pitch moment M; there is no lateral thruster.
 
 Reference implementation followed term by term: T. I. Fossen, PythonVehicleSimulator
@@ -17,6 +17,7 @@ Reference implementation followed term by term: T. I. Fossen, PythonVehicleSimul
   broadside flow (a = 90 deg), where a symmetric hull has no lift and cross-flow drag takes over;
 - the cross-flow strip integral is evaluated exactly (Fossen sums 21 strips) and, the hull being
   axisymmetric, acts in the vertical plane (heave, pitch) as well as the horizontal one;
+- buoyancy fades with the submerged fraction when the hull breaks the surface;
 - the attitude is integrated as a unit quaternion (the same J(eta) of eqs. (2)-(4) in quaternion form,
   Fossen 2021 Section 2.2.2) so a vehicle pitching through +-90 deg meets no Euler singularity; Euler
   angles are reported.
