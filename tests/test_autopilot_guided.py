@@ -214,3 +214,20 @@ def test_posvel_target_behind_the_vehicle_makes_it_slow_down_not_turn_round():
     assert rows[(rows[:, 0] > 5.0) & (rows[:, 0] < 15.0), 7].mean() < 0.5   # waited at low speed
     k = rows[-1, 0] - start
     assert abs(rows[-1, 1] - (-15.0 + 0.8 * k)) < 3.0                # the target caught up
+
+
+def test_malformed_fields_are_rejected_not_raised():
+    sim = guided_sim()
+    ap = sim.autopilot
+    r = send_local(sim, None, x=1.0)
+    assert not r.accepted and "type_mask" in r.reason
+    r = send_local(sim, POSITION_MASK, x="north")
+    assert not r.accepted and "not a number" in r.reason
+    r = send_local(sim, POSITION_MASK, x=1.0, frame=1.5)
+    assert not r.accepted and "frame" in r.reason
+    r = ap.set_attitude_target(sim.time_s, type_mask=RATES_IGNORED, q="abcd", thrust=0.5)
+    assert not r.accepted and "q" in r.reason
+    r = ap.set_attitude_target(sim.time_s, type_mask=RATES_IGNORED, q=(1.0, 0.0, 0.0, 0.0), thrust=None)
+    assert not r.accepted and "thrust" in r.reason
+    assert not ap.set_mission(["not an item"]).accepted
+    assert not ap.set_mission_current("two").accepted

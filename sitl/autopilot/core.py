@@ -87,6 +87,19 @@ L_HEADING, L_RUDDER = "heading", "rudder"
 T_SPEED, T_RPM = "speed", "rpm"
 
 
+def _integers(**fields) -> tuple[int, ...] | CommandResult:
+    """Integer message fields, or a rejection naming the one that is not an integer."""
+    out = []
+    for name, value in fields.items():
+        try:
+            if isinstance(value, float) and value != int(value):
+                raise ValueError
+            out.append(int(value))
+        except (TypeError, ValueError, OverflowError):
+            return CommandResult.denied(f"field {name} must be an integer, got {value!r}")
+    return tuple(out)
+
+
 class Autopilot:
     """ArduSub-like flight controller for a torpedo AUV (see the module docstring for the modes)."""
 
@@ -245,14 +258,20 @@ class Autopilot:
         s = self._sensors
         if s is None:
             return CommandResult.denied("no navigation data yet", MAV_RESULT_TEMPORARILY_REJECTED)
-        t = decode_local(now, type_mask=int(type_mask), frame=int(frame), x=x, y=y, z=z, vx=vx, vy=vy, vz=vz,
+        ints = _integers(type_mask=type_mask, frame=frame)
+        if isinstance(ints, CommandResult):
+            return ints
+        t = decode_local(now, type_mask=ints[0], frame=ints[1], x=x, y=y, z=z, vx=vx, vy=vy, vz=vz,
                          yaw=yaw, yaw_rate=yaw_rate, pos_x=s.nav_x, pos_y=s.nav_y, pos_z=s.depth_m,
                          psi=s.yaw_rad)
         return self._accept_target(t, now)
 
     def set_position_target_global(self, now: float, *, type_mask: int, frame: int, lat_deg, lon_deg, alt_m,
                                    vx, vy, vz, afx, afy, afz, yaw, yaw_rate) -> CommandResult:
-        mask = int(type_mask)
+        ints = _integers(type_mask=type_mask, frame=frame)
+        if isinstance(ints, CommandResult):
+            return ints
+        mask, frame = ints
         if self.mode == SubMode.ALT_HOLD:
             if mask & Z_IGNORE:
                 return CommandResult.denied("ALT_HOLD accepts only a depth (z) target")
@@ -263,7 +282,7 @@ class Autopilot:
             return CommandResult.denied("global targets need GUIDED (or ALT_HOLD for depth)")
         if self._sensors is None:
             return CommandResult.denied("no navigation data yet", MAV_RESULT_TEMPORARILY_REJECTED)
-        t = decode_global(now, type_mask=mask, frame=int(frame), lat_deg=lat_deg, lon_deg=lon_deg, alt_m=alt_m,
+        t = decode_global(now, type_mask=mask, frame=frame, lat_deg=lat_deg, lon_deg=lon_deg, alt_m=alt_m,
                           vx=vx, vy=vy, vz=vz, home=self.home)
         return self._accept_target(t, now)
 
@@ -271,7 +290,10 @@ class Autopilot:
                             body_yaw_rate=0.0, thrust=0.5) -> CommandResult:
         if self.mode != SubMode.GUIDED:
             return CommandResult.denied("attitude targets need GUIDED mode")
-        t = decode_attitude(now, type_mask=int(type_mask), q=q, thrust=thrust)
+        ints = _integers(type_mask=type_mask)
+        if isinstance(ints, CommandResult):
+            return ints
+        t = decode_attitude(now, type_mask=ints[0], q=q, thrust=thrust)
         return self._accept_target(t, now)
 
     def _accept_target(self, t: GuidedTarget | CommandResult, now: float) -> CommandResult:
@@ -303,7 +325,10 @@ class Autopilot:
 
     # ---- missions --------------------------------------------------------------------------------
     def set_mission(self, items: list[MissionItem]) -> CommandResult:
-        steps = convert_items(list(items), self.home, self._depth_limit())
+        items = list(items)
+        if not all(isinstance(it, MissionItem) for it in items):
+            return CommandResult.denied("mission items must be MissionItem values")
+        steps = convert_items(items, self.home, self._depth_limit())
         if isinstance(steps, CommandResult):
             return steps
         self.mission_exec.load(items, steps)
@@ -316,7 +341,10 @@ class Autopilot:
         return CommandResult.ok()
 
     def set_mission_current(self, seq: int) -> CommandResult:
-        r = self.mission_exec.set_current(int(seq))
+        ints = _integers(seq=seq)
+        if isinstance(ints, CommandResult):
+            return ints
+        r = self.mission_exec.set_current(ints[0])
         if r.accepted and self.mode == SubMode.AUTO and self._sensors is not None:
             s = self._sensors
             self.mission_exec.start(s.nav_x, s.nav_y, s.depth_m)

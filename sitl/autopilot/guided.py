@@ -91,8 +91,11 @@ class GuidedTarget:
 
 def _finite(names: str, values: tuple) -> str | None:
     for n, v in zip(names.split(), values):
-        if not math.isfinite(v):
-            return f"field {n} is not finite"
+        try:
+            if not math.isfinite(v):
+                return f"field {n} is not finite"
+        except TypeError:
+            return f"field {n} is not a number"
     return None
 
 
