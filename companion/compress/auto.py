@@ -10,19 +10,22 @@ from __future__ import annotations
 import numpy as np
 
 from companion.compress.base import Optimizer
-from companion.compress.greedy import LOCAL_WINDOW, greedy_then_descend
+from companion.compress.greedy import greedy_then_descend
 from companion.compress.ils import PATIENCE, iterated_local_search
 from companion.compress.problem import CompressionProblem
 
 SECONDS_BASE = 1.0  # time limit for routes up to POINTS_BASE points
 POINTS_BASE = 500
 SECONDS_PER_POINT_ABOVE = 1.0 / 250
+# a narrow window makes each ILS round cheap; its cruder predictions are caught by the exact check.
+# Measured (1 s, 2-3 seeds): window 2 beat 3 and 4 on the figure-eight, random-500/1000 and built-in routes
+AUTO_WINDOW = 2
 
 
 class Auto(Optimizer):
     name = "auto"
 
-    def __init__(self, window: int = LOCAL_WINDOW, patience: int = PATIENCE, time_limit: float | None = None) -> None:
+    def __init__(self, window: int = AUTO_WINDOW, patience: int = PATIENCE, time_limit: float | None = None) -> None:
         self.window = window
         self.patience = patience
         self.time_limit = time_limit
