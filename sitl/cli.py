@@ -62,6 +62,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="drop everything in this SITL-time window (repeatable)")
     p.add_argument("--signing-key-file", default=None, metavar="FILE",
                    help="turn on MAVLink 2 signing: 32 raw bytes, 64 hex digits, or a passphrase (sha256)")
+    p.add_argument("--record-inputs", default=None, metavar="FILE",
+                   help="write every inbound chunk with the physics step it was applied at")
+    p.add_argument("--replay-inputs", default=None, metavar="FILE",
+                   help="apply a recording's inbound bytes at the same steps (reproduces the recorded run)")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p
 
@@ -75,8 +79,12 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=getattr(logging, args.log_level),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    record = None
     try:
         server = build_server(args)
+        if args.record_inputs:
+            record = open_record(args.record_inputs)
+            server.record_inputs(record)
     except InputError as exc:
         return _fail(str(exc))
     except OSError as exc:
@@ -92,8 +100,11 @@ def main(argv: list[str] | None = None) -> int:
         server.run(args.duration)
     finally:
         server.close()
-        log.info("stopped at SITL t=%.2f s after %d steps (clock slips: %d)", server.now, server.steps,
-                 server.clock.slips)
+        if record is not None:
+            record.close()
+        eta = ", ".join(repr(float(v)) for v in server.sim.plant.eta)
+        log.info("stopped at SITL t=%.2f s after %d steps (clock slips: %d); final eta [%s]", server.now,
+                 server.steps, server.clock.slips, eta)
     return 0
 
 
@@ -129,6 +140,7 @@ def build_server(args):
             raise InputError(args.signing_key_file, None, None,
                              "key file is neither 32 raw bytes, 64 hex digits nor a text passphrase") from None
 
+    replay = load_replay(args.replay_inputs) if args.replay_inputs else None
     sim = make_simulator(args)
     clock = SimClock(dt=sim.dt if hasattr(sim, "dt") else args.dt, speed=speed)
     server = SitlServer(sim, sysid=sysid, clock=clock, listen=listen, out=out, signing_key=key,
@@ -141,10 +153,31 @@ def build_server(args):
                 sim.params.set(param, value)
             except InputError as exc:
                 raise InputError(f"--{flag.replace('_', '-')}", None, None, exc.rule) from None
+    if replay is not None:
+        server.replay_inputs(replay)
     server.open()
     log.info("sysid %d, %s, endpoints: %s", sysid, "lockstep" if clock.lockstep else f"speed x{clock.speed:g}",
              ", ".join(str(e) for e in server.endpoints))
     return server
+
+
+def load_replay(path: str):
+    from sitl.mavlink.replay import parse_inputs
+
+    try:
+        with open(path, encoding="utf-8") as fh:
+            return parse_inputs(fh.read(), path)
+    except OSError as exc:
+        raise InputError(path, None, None, f"cannot read the recording: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise InputError(path, None, None, "the recording is not UTF-8 text") from None
+
+
+def open_record(path: str):
+    try:
+        return open(path, "w", encoding="utf-8")
+    except OSError as exc:
+        raise InputError(path, None, None, f"cannot write the recording: {exc.strerror}") from None
 
 
 def make_simulator(args):

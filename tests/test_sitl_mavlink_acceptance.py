@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import re
 import socket
@@ -301,6 +302,45 @@ def test_link_outage_from_the_command_line(start_sitl):
         assert first is not None and first.time_boot_ms >= 1500  # nothing sent inside the outage window
     finally:
         m.close()
+
+
+FINAL_ETA = re.compile(r"final eta \[([^\]]*)\]")
+
+
+def test_recorded_run_replays_exactly_at_any_speed(tmp_path):
+    """Record a paced run driven by a live pymavlink client; replaying its inputs without the client, in
+    lockstep and at another speed, ends in exactly the same state."""
+    record = tmp_path / "inputs.txt"
+    port = free_port()
+    common = ["--duration", "60", "--seed", "4", "--link-loss", "3", "--log-level", "INFO"]
+    proc = subprocess.Popen([sys.executable, "-m", "sitl", "--listen", f"tcp:127.0.0.1:{port}", "--speed", "15",
+                             "--record-inputs", str(record), *common],
+                            cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_port(port, proc)
+        m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255, source_component=190)
+        m.wait_heartbeat(timeout=10)
+        m.arducopter_arm()
+        m.set_mode("GUIDED")
+        while proc.poll() is None:
+            m.mav.heartbeat_send(6, 8, 0, 0, 0)
+            m.mav.set_position_target_local_ned_send(0, 1, 1, 1, GUIDED_POSITION_MASK, 80, 20, 6, 0, 0, 0, 0, 0,
+                                                     0, 0, 0)
+            m.recv_match(blocking=True, timeout=0.02)
+        m.close()
+        recorded = FINAL_ETA.search(proc.stderr.read()).group(1)
+    finally:
+        proc.kill()
+        proc.wait(5)
+    assert record.read_text().count("\n") > 20
+    for speed in (["--lockstep"], ["--speed", "40"]):
+        rerun = subprocess.run([sys.executable, "-m", "sitl", "--listen", f"tcp:127.0.0.1:{free_port()}",
+                                "--replay-inputs", str(record), *speed, *common], cwd=REPO, capture_output=True,
+                               text=True, timeout=60)
+        assert rerun.returncode == 0, rerun.stderr[-2000:]
+        assert FINAL_ETA.search(rerun.stderr).group(1) == recorded
+    x, y = (float(v) for v in recorded.split(",")[:2])
+    assert math.hypot(x, y) > 10.0  # the recorded run really flew
 
 
 def test_cli_busy_port_is_a_one_line_error(start_sitl):

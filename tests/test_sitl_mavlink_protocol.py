@@ -370,3 +370,18 @@ def test_legacy_mission_item_upload_and_refused_commit():
     assert svc.stores[0] == []
     item, result = ms.item_from_message(_msg(legacy))
     assert result == mavlink2.MAV_MISSION_ACCEPTED and item.xy_float() == (12.5, -3.25)
+
+
+# --- input recordings ----------------------------------------------------------------------------------
+def test_input_recording_round_trip_and_bad_lines():
+    from sitl.mavlink.replay import HEADER, format_input, parse_inputs
+
+    text = HEADER + "\n" + format_input(3, 1, "tcp:127.0.0.1:5000", b"\xfd\x01") + format_input(3, 2, "x y", b"")
+    items = parse_inputs(text, "rec.txt")
+    assert [(i.step, i.link_id, i.link_name, i.data) for i in items] == [
+        (3, 1, "tcp:127.0.0.1:5000", b"\xfd\x01"), (3, 2, "x_y", b"")]
+    for bad, line in ((HEADER + "\n5 1 a zz\n", 2), (HEADER + "\n5 1 a 0\n", 2), ("7 1 a 00\n", 1),
+                      (HEADER + "\n5 1 a 00\n4 1 a 00\n", 3)):
+        with pytest.raises(InputError) as err:
+            parse_inputs(bad, "rec.txt")
+        assert str(err.value).startswith(f"rec.txt:{line}")

@@ -12,7 +12,9 @@ step boundary; every outbound timestamp, stream schedule and link-fault decision
 SITL time. So the vehicle trajectory and every byte the SITL sends are a pure function of (scenario,
 vehicle, seed, parameters, and the sequence of (step index, inbound bytes)). An in-process driver gets
 exact reproducibility by calling ``deliver()`` / ``step_once()`` itself (``attach_link`` gives it a
-link without sockets); over sockets, the step at which a message lands depends on when it arrives.
+link without sockets); over sockets, the step at which a message lands depends on when it arrives, which
+``record_inputs`` / ``replay_inputs`` capture and reproduce (sitl.mavlink.replay). Delayed packets of
+the link-fault model are released at step boundaries too.
 Protocol timers (mission item re-request 1 s, upload timeout 8 s) run on the wall clock, because they
 guard a conversation with a real client.
 """
@@ -24,6 +26,7 @@ import math
 import os
 import selectors
 import time
+from collections import deque
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -35,6 +38,7 @@ from sitl.mavlink.faults import LINK_FAULT_PARAMS, LinkFaultConfig
 from sitl.mavlink.link import Link
 from sitl.mavlink.mission_service import MissionService, StoredItem
 from sitl.mavlink.params_service import ParamService
+from sitl.mavlink.replay import HEADER, RecordedInput, format_input
 from sitl.mavlink.signing import SigningPolicy
 from sitl.mavlink.streams import StreamScheduler
 from sitl.mavlink.telemetry import FIRMWARE_VERSION, TelemetryBuilder
@@ -92,6 +96,9 @@ class SitlServer:
         self._load_window_start = time.monotonic()
         self._load_permille = 0
         self.rejections = 0
+        self._record = None
+        self._replay: deque = deque()
+        self._replay_links: dict[int, Link] = {}
 
     # --- setup ---------------------------------------------------------------------------------------
     def _define_fault_params(self) -> None:
@@ -108,18 +115,37 @@ class SitlServer:
                 link.set_faults(self.fault_config)
             log.info("link faults now %s", self.fault_config)
 
-    def make_link(self, name: str, write, stream: bool) -> Link:
-        self._link_counter += 1
-        link = Link(name, write, self.sysid, link_id=self._link_counter, stream=stream, signing=self.signing,
+    def make_link(self, name: str, write, stream: bool, link_id: int | None = None) -> Link:
+        self._link_counter = max(self._link_counter + 1, link_id or 0)
+        link = Link(name, write, self.sysid, link_id=link_id or self._link_counter, stream=stream, signing=self.signing,
                     faults=self.fault_config, fault_seed=self.fault_seed)
         link.streams = StreamScheduler()
         return link
 
-    def attach_link(self, name: str, write, stream: bool = True) -> Link:
+    def attach_link(self, name: str, write, stream: bool = True, link_id: int | None = None) -> Link:
         """A link without a socket (in-process drivers and tests): ``write`` receives every frame sent."""
-        link = self.make_link(name, write, stream)
+        link = self.make_link(name, write, stream, link_id)
         self._attached.append(link)
         return link
+
+    # --- record / replay of inbound bytes (sitl.mavlink.replay) --------------------------------------
+    def record_inputs(self, fh) -> None:
+        """Write every chunk of inbound bytes, with the step it is applied before, to text file ``fh``."""
+        fh.write(HEADER + "\n")
+        self._record = fh
+
+    def replay_inputs(self, inputs: list[RecordedInput]) -> None:
+        """Apply a recording: each chunk goes to a link with the recorded id just before its step."""
+        self._replay = deque(inputs)
+
+    def _apply_replay(self) -> None:
+        while self._replay and self._replay[0].step <= self.steps:
+            item = self._replay.popleft()
+            link = self._replay_links.get(item.link_id)
+            if link is None:
+                link = self.attach_link(f"replay:{item.link_name}", lambda frame: None, link_id=item.link_id)
+                self._replay_links[item.link_id] = link
+            self.deliver(link, item.data)
 
     def open(self) -> None:
         try:
@@ -130,6 +156,8 @@ class SitlServer:
             raise
 
     def close(self) -> None:
+        if self._record is not None:
+            self._record.flush()
         for t in self.transports:
             try:
                 t.close()
@@ -191,6 +219,8 @@ class SitlServer:
     # --- inbound -------------------------------------------------------------------------------------
     def deliver(self, link: Link, data: bytes) -> None:
         """Bytes arrived on ``link``: parse and handle every complete message now."""
+        if self._record is not None:
+            self._record.write(format_input(self.steps, link.link_id, link.name, data))
         for msg in link.receive_bytes(data, self.now):
             self.dispatch(link, msg)
 
@@ -348,12 +378,19 @@ class SitlServer:
     # --- outbound per step ---------------------------------------------------------------------------
     def step_once(self) -> None:
         """One physics step, then everything due at its end (statustext, mission progress, streams)."""
+        if self._replay:
+            self._apply_replay()
         self.sim.step(1)
         self.steps += 1
         self.emit()
 
     def emit(self) -> None:
         now = self.now
+        if self.fault_config.active:  # delayed packets are released at step boundaries (deterministic)
+            for link in self.links:
+                link.poll_delayed_tx(now)
+                for msg in link.poll_delayed_rx(now):
+                    self.dispatch(link, msg)
         self.telemetry.begin_step()
         for severity, text in self.autopilot.drain_statustext():
             self.statustext(severity, text)
@@ -397,12 +434,6 @@ class SitlServer:
         self.missions.service(wall)
         for t in self.transports:
             t.service(wall)
-        if self.fault_config.active:
-            now = self.now
-            for link in self.links:
-                link.poll_delayed_tx(now)
-                for msg in link.poll_delayed_rx(now):
-                    self.dispatch(link, msg)
 
     def run(self, duration_s: float | None = None) -> None:
         """Serve until ``stop()`` (or for ``duration_s`` SITL seconds)."""
