@@ -1,9 +1,10 @@
 """Iterated local search on knot subsets (Lourenco, Martin & Stuetzle, "Iterated Local Search", 2003).
 
-From a local optimum, a random stretch of a few consecutive knots is perturbed (dropped, jittered by a
-row or two, or joined by extra rows); the local search of ``local.py`` then repairs only around the
-stretch. The result replaces the incumbent when it is better (exact Phi). Stops at the time limit, the
-budget, or after ``patience`` perturbations in a row without improvement.
+From a local optimum, stretches of a few consecutive knots are perturbed (dropped, jittered by a row or
+two, or joined by extra rows), one stretch in each region of the route at once; the local search of
+``local.py`` then repairs only around the stretches, the regions whose own share of Phi fell are kept,
+and the combination is checked exactly. Stops at the time limit, the budget, or after ``patience``
+rounds in a row without improvement.
 """
 
 from __future__ import annotations

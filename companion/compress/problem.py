@@ -11,13 +11,13 @@ summed over ALL n points j, with w_p = w_psi = 1 and a_k = 5e-4 by default.
 Batched evaluation: the subsets of a population are laid end to end and their slope systems (one
 tridiagonal system per subset, not-a-knot end rows as in ``scipy.interpolate.CubicSpline``) are stacked
 block-diagonally into ONE banded system, solved by one LAPACK call for all four channels; every route
-point is then mapped to its piece (cumulative sum over the membership mask) and evaluated by Horner's
-rule. Subsets of different sizes share the same solve.
+row between two knots is then evaluated on its piece by Horner's rule (the knots themselves are
+interpolated exactly and skipped). Subsets of different sizes share the same solve.
 
 Locality: a not-a-knot spline is global, but the influence of a knot change decays by about
-2 - sqrt(3) ~ 0.27 per knot. ``window_deltas`` re-fits only a window of knots around a change, with the
+2 - sqrt(3) ~ 0.27 per knot. ``window_errors`` re-fits only a window of knots around a change, with the
 window ends clamped to the current spline's slopes, so the unchanged spline is reproduced exactly and
-the change in Phi is predicted to ~1e-4 relative with a window of 6 knots each side. Local search
+the change in Phi is predicted to ~1e-3 relative with a window of 6 knots each side. Local search
 uses these predictions only to choose moves; every reported Phi comes from an exact evaluation.
 """
 
@@ -37,7 +37,7 @@ log = logging.getLogger(__name__)
 A_K = 5e-4  # penalty per interpolation point
 POSITION_WEIGHT = 1.0  # per metre of position error
 HEADING_WEIGHT = 1.0  # per radian of heading error
-CHANNELS = ("x", "y", "z", "yaw")
+CHUNK_SUBSETS = 128  # subsets per stacked solve: larger batches run in chunks that stay in cache
 
 
 class BudgetExhausted(Exception):
@@ -130,10 +130,6 @@ class CompressionProblem:
             done = max(done, self.elapsed / self.time_limit)
         return min(done, 1.0)
 
-    @property
-    def remaining(self) -> int | None:
-        return None if self.budget is None else max(self.budget - self.evaluations, 0)
-
     def _admit(self, rows: int) -> int:
         """How many of ``rows`` requested evaluations may run now; raises when none may."""
         if self._deadline is not None and time.perf_counter() > self._deadline:
@@ -171,13 +167,12 @@ class CompressionProblem:
             raise BudgetExhausted("evaluation budget")
         return phi
 
-    def evaluate_indices(self, indices) -> float:
-        """Phi of one subset given as row indices (counted)."""
-        return float(self.evaluate(self.mask_from_indices(indices))[0])
-
     def objective_unbudgeted(self, masks: np.ndarray) -> np.ndarray:
         """Phi for each mask row, not counted (for tests and final reporting)."""
         masks = np.atleast_2d(masks)
+        if len(masks) > CHUNK_SUBSETS:  # big batches in cache-sized chunks
+            return np.concatenate([self.objective_unbudgeted(masks[i : i + CHUNK_SUBSETS])
+                                   for i in range(0, len(masks), CHUNK_SUBSETS)])
         block, _, err, counts = self._mask_errors(masks)
         return np.bincount(block, weights=err, minlength=len(masks)) + self.weights.a_k * counts
 
