@@ -110,3 +110,34 @@ def test_demo_prints_the_comparison_table(tmp_path):
     for method in ("sma", "afsa", "pso", "ccs", "isma", "greedy", "local", "auto"):
         assert any(line.startswith(method) for line in proc.stdout.splitlines())
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_progress_bar_on_a_terminal(route_csv):
+    """With stderr on a pseudo-terminal the rich progress bar is drawn there, stdout stays clean."""
+    import os
+    import pty
+
+    path, _ = route_csv
+    master, slave = pty.openpty()
+    try:
+        proc = subprocess.run([sys.executable, "-m", "companion", "compress", str(path), "--method", "sma",
+                               "--budget", "3000", "--json"], stdout=subprocess.PIPE, stderr=slave, timeout=120,
+                              env={**os.environ, "COLUMNS": "100", "TERM": "xterm"})
+        os.close(slave)
+        slave = None
+        drawn = b""
+        while True:
+            try:
+                chunk = os.read(master, 65536)
+            except OSError:
+                break
+            if not chunk:
+                break
+            drawn += chunk
+    finally:
+        if slave is not None:
+            os.close(slave)
+        os.close(master)
+    assert proc.returncode == 0
+    assert json.loads(proc.stdout)["evaluations"] == 3000
+    assert b"sma" in drawn and b"%" in drawn
