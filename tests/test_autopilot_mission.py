@@ -122,7 +122,8 @@ def test_set_mission_current_jumps_and_restarts():
 
 @pytest.mark.parametrize("items, words, result", [
     ([HOME_ITEM, wp(2, 1.0, 1.0, 1.0)], "seq", None),
-    ([HOME_ITEM, wp(1, 1.0, 1.0, 1.0, frame=MAV_FRAME_GLOBAL_TERRAIN_ALT)], "frame", MAV_RESULT_UNSUPPORTED),
+    ([HOME_ITEM, wp(1, 1.0, 1.0, -1.0, frame=MAV_FRAME_GLOBAL_TERRAIN_ALT)], "terrain alt", None),
+    ([HOME_ITEM, wp(1, 1.0, 1.0, 1.0, frame=11 + 100)], "frame", MAV_RESULT_UNSUPPORTED),
     ([HOME_ITEM, wp(1, 1.0, 1.0, 1.0, frame=MAV_FRAME_MISSION)], "frame", MAV_RESULT_UNSUPPORTED),
     ([HOME_ITEM, wp(1, 1.0, 1.0, 500.0)], "envelope", None),
     ([HOME_ITEM, wp(1, math.nan, 1.0, 1.0)], "non-finite", None),

@@ -26,9 +26,11 @@ DEPTH_MASK = X_IGNORE | Y_IGNORE | VEL_IGNORE | ACC_IGNORE | YAW_RATE_IGNORE    
 
 
 def make_scenario(*, x=0.0, y=0.0, z=10.0, u=1.5, yaw_deg=0.0, current=(0.0, 0.0), seabed_depth=None,
-                  sensors: SensorConfig | None = None, seed=0) -> Scenario:
-    env = Environment(current=Current(current[0], current[1]),
-                      seabed=FlatSeabed(seabed_depth) if seabed_depth else None)
+                  seabed=None, sensors: SensorConfig | None = None, seed=0) -> Scenario:
+    """A scenario at (x, y, z) moving at u on yaw_deg; seabed: a flat depth or any object with depth_at(x, y)."""
+    if seabed is None and seabed_depth:
+        seabed = FlatSeabed(seabed_depth)
+    env = Environment(current=Current(current[0], current[1]), seabed=seabed)
     eta0 = np.array([x, y, z, 0.0, 0.0, math.radians(yaw_deg)])
     nu0 = np.array([u, 0.0, 0.0, 0.0, 0.0, 0.0])
     return Scenario("test", "autopilot test", "<test>", "remus100", seed, 0.02, env, eta0, nu0,

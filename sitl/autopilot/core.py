@@ -77,6 +77,7 @@ PILOT_HEADING_LEAD = math.radians(30.0)
 SURFACE_RESUME_M = 0.5
 TRACK_MIN_SPEED = 0.05            # m/s: slower horizontal velocity targets are treated as "no course"
 DT_MAX = 0.5
+TERRAIN_TC = 2.0                  # s: seabed-depth filter of the terrain follower
 CRAB_MAX_YAW_RATE = 0.2         # rad/s: no sideslip estimate in violent manoeuvres (steady turns count)
 SAME_TARGET_M = 0.5               # a re-sent position target this close to the last one is the same target
 ORBIT_GAIN_RATIO = 0.5          # orbit guidance distance Delta / radius
@@ -131,6 +132,7 @@ class Autopilot:
         self.target_timeout = False
         self._surfaced = False
         self._sensors_bad = False
+        self._dt = 0.0
         self.speed_override = 0.0
         self._reset_demands()
         self._cmd = (0.0, 0.0, 0.0)
@@ -361,6 +363,7 @@ class Autopilot:
         dt = 0.0 if self._t_last is None else clamp(now - self._t_last, 0.0, DT_MAX)
         self._t_last = now
         self._now = now
+        self._dt = dt
         s = self._sensors = sensors
         if not self._sensors_valid(s):
             self._cmd = (0.0, 0.0, 0.0)
@@ -429,6 +432,9 @@ class Autopilot:
         self._ref_heading = self._ref_depth = self._ref_pitch = self._ref_vz = self._ref_surge = 0.0
         self._ref_yaw_rate = 0.0                  # heading-rate feed-forward (orbits), rad/s
         self._auto_holding = False
+        self._hold_altitude = math.nan
+        self._seabed_est: float | None = None
+        self._terrain_lost = False
         self._min_depth_ref = 0.0
         self._hold = (0.0, 0.0, 0.0, 0.0)         # x, y, depth, radius (0 = LOIT_RADIUS)
         self._target_bearing = self._wp_dist = self._xtrack = 0.0
@@ -463,7 +469,7 @@ class Autopilot:
         if changed:
             log.info("mode -> %s", mode.name)
 
-    def _hold_here(self, s, radius: float = 0.0, depth: float | None = None) -> None:
+    def _hold_here(self, s, radius: float = 0.0, depth: float | None = None, altitude: float = math.nan) -> None:
         """Hold where the vehicle is. A torpedo cannot hover, so it orbits clockwise; the orbit centre is one
         radius to starboard, so the vehicle is already on the circle, heading along it, passes through the
         hold point every lap and never strays more than a diameter from it."""
@@ -472,6 +478,26 @@ class Autopilot:
         z = s.depth_m if depth is None else depth
         self._hold = (s.nav_x + r * math.cos(side), s.nav_y + r * math.sin(side),
                       max(0.0, min(z, self._depth_limit())), r)
+        self._hold_altitude = altitude            # NaN: hold the depth; else keep this height above the seabed
+
+    def _terrain_depth(self, s, altitude: float) -> float:
+        """Depth reference that keeps ``altitude`` above the seabed seen by the DVL (terrain following).
+
+        The seabed depth (depth + altitude) is low-pass filtered (TERRAIN_TC) so bottom roughness and altimeter
+        noise do not reach the fins; without bottom lock the last reference is held, with one STATUSTEXT.
+        """
+        alt = s.altitude_m
+        if alt == alt:                             # bottom lock
+            seabed = s.depth_m + alt
+            est = self._seabed_est
+            self._seabed_est = seabed if est is None else est + (seabed - est) * min(1.0, self._dt / TERRAIN_TC)
+            self._terrain_lost = False
+        elif not self._terrain_lost:
+            self._terrain_lost = True
+            self._say(MAV_SEVERITY_WARNING, "Terrain: no bottom lock, holding depth")
+        if self._seabed_est is None:
+            return self._ref_depth
+        return clamp(self._seabed_est - altitude, 0.0, self._depth_limit())
 
     def _run_mode(self, now: float, s, dt: float) -> None:
         m = self.mode
@@ -573,6 +599,8 @@ class Autopilot:
         cfg = self.cfg
         r = radius if radius > 0.0 else cfg.LOIT_RADIUS
         course, d = orbit_course(s.nav_x, s.nav_y, hx, hy, r, max(r * ORBIT_GAIN_RATIO, 2.0))
+        if self._hold_altitude == self._hold_altitude:
+            hz = self._terrain_depth(s, self._hold_altitude)
         self._track(course, cfg.LOIT_SPEED, hz, 0.0)
         if abs(d - r) < 0.5 * r:                  # on the circle: turn-rate feed-forward U / R (clockwise)
             self._ref_yaw_rate = cfg.LOIT_SPEED / r
@@ -581,14 +609,19 @@ class Autopilot:
 
     def _run_auto(self, now: float, s) -> None:
         d = self.mission_exec.update(now, s.nav_x, s.nav_y, s.depth_m, self.cfg)
+        terrain = d.altitude == d.altitude                 # not NaN: keep a height above the seabed
         if d.holding:
             if not self._auto_holding:
-                self._hold_here(s, radius=d.hold_radius, depth=d.depth)
+                self._hold_here(s, radius=d.hold_radius, depth=s.depth_m if terrain else d.depth,
+                                altitude=d.altitude)
             self._auto_holding = True
             self._fly_hold(s)
         else:
             self._auto_holding = False
-            self._track(d.course, d.surge, d.depth, d.vz_ff)
+            if terrain:
+                self._track(d.course, d.surge, self._terrain_depth(s, d.altitude), 0.0)
+            else:
+                self._track(d.course, d.surge, d.depth, d.vz_ff)
             self._target_bearing, self._wp_dist, self._xtrack = d.target_bearing, d.wp_dist, d.xtrack
         self._position_target = PositionTarget(VEL_IGNORE | ACC_IGNORE | YAW_IGNORE | YAW_RATE_IGNORE,
                                                d.target_x, d.target_y, d.target_z, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -637,7 +670,11 @@ class Autopilot:
             if course is None:              # the point is (nearly) still: fly to it like a position target
                 bearing, dist = los_to_point(s.nav_x, s.nav_y, px, py)
                 course, surge = bearing, approach_speed(dist, cfg.WPNAV_RADIUS * 0.01, cruise, cfg.SPD_MIN)
-            self._track(course, clamp(surge, cfg.SPD_MIN, vmax), pz, t.vz)
+            if t.altitude is not None:
+                pz, vz = self._terrain_depth(s, t.altitude), 0.0
+            else:
+                vz = t.vz
+            self._track(course, clamp(surge, cfg.SPD_MIN, vmax), pz, vz)
             self._target_bearing, self._wp_dist = los_to_point(s.nav_x, s.nav_y, px, py)
             self._xtrack = cross
         elif kind == KIND_VELOCITY:

@@ -12,8 +12,9 @@ Acceptance follows ArduSub ``GCS_MAVLINK_Sub::handle_message`` (GCS_MAVLink_Sub.
   *depth* target (heading from ``yaw`` if given, else held), because a torpedo has no other way to ask for
   a depth in GUIDED. Where ArduSub silently drops a message this returns a rejection with the reason.
 * SET_POSITION_TARGET_GLOBAL_INT: frames GLOBAL_RELATIVE_ALT(_INT) for positions (ABOVE_HOME; ArduSub does
-  not support absolute or terrain altitude frames in GUIDED); alt is negative below the surface, so
-  depth = -alt. In ALT_HOLD only a z target is used: the depth hold target becomes -alt. yaw and yaw_rate
+  not support absolute altitude frames in GUIDED); alt is negative below the surface, so depth = -alt.
+  GLOBAL_TERRAIN_ALT(_INT) (ABOVE_TERRAIN) needs a velocity, as in ArduSub, and alt is then the height to
+  keep above the seabed (DVL altitude): a terrain-following pos+vel target. In ALT_HOLD only a z target is used: the depth hold target becomes -alt. yaw and yaw_rate
   are ignored ("for future use" in ArduSub).
 * SET_ATTITUDE_TARGET: ArduSub needs both attitude and thrust (mask bits 128 and 64 clear). Body rates are
   ignored. The quaternion gives the heading and pitch to hold (roll cannot be actuated); thrust 0..1 is the
@@ -47,6 +48,7 @@ from sitl.autopilot.controllers import wrap_2pi, wrap_pi
 from sitl.autopilot.types import (
     ACC_IGNORE, ATTITUDE_IGNORE, MAV_FRAME_BODY_FRD, MAV_FRAME_BODY_NED, MAV_FRAME_BODY_OFFSET_NED,
     MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    MAV_FRAME_GLOBAL_TERRAIN_ALT, MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
     MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_OFFSET_NED, MAV_RESULT_UNSUPPORTED, POS_IGNORE, THRUST_IGNORE,
     VEL_IGNORE, X_IGNORE, Y_IGNORE, YAW_IGNORE, YAW_RATE_IGNORE, CommandResult,
 )
@@ -57,6 +59,7 @@ BODY_FRAMES = (MAV_FRAME_BODY_NED, MAV_FRAME_BODY_OFFSET_NED, MAV_FRAME_BODY_FRD
 OFFSET_FRAMES = (MAV_FRAME_LOCAL_OFFSET_NED,) + BODY_FRAMES
 GLOBAL_RELATIVE_FRAMES = (MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 GLOBAL_ABSOLUTE_FRAMES = (MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT)
+GLOBAL_TERRAIN_FRAMES = (MAV_FRAME_GLOBAL_TERRAIN_ALT, MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
 
 KIND_POSITION, KIND_VELOCITY, KIND_POSVEL, KIND_DEPTH, KIND_ATTITUDE = (
     "position", "velocity", "posvel", "depth", "attitude")
@@ -80,6 +83,7 @@ class GuidedTarget:
     yaw_rate: float | None = None
     pitch: float = 0.0
     thrust: float = 0.0
+    altitude: float | None = None     # terrain frames: height above the seabed to keep (m); z is then NaN
 
     def position_at(self, t: float) -> tuple[float, float, float]:
         """Pos+vel targets move with their velocity between updates (velocity feed-forward)."""
@@ -169,14 +173,22 @@ def decode_global(now: float, *, type_mask: int, frame: int, lat_deg, lon_deg, a
         return t
     if frame in GLOBAL_ABSOLUTE_FRAMES:
         return _unsupported("absolute-alt frame unsupported in GUIDED; use RELATIVE_ALT")
-    if frame not in GLOBAL_RELATIVE_FRAMES:
-        return _unsupported(f"frame {frame} unsupported (GLOBAL_RELATIVE_ALT(_INT) only)")
+    if frame not in GLOBAL_RELATIVE_FRAMES + GLOBAL_TERRAIN_FRAMES:
+        return _unsupported(f"frame {frame} unsupported (GLOBAL_RELATIVE_ALT or TERRAIN_ALT only)")
     if (bad := _finite("lat lon alt", (lat_deg, lon_deg, alt_m))) is not None:
         return CommandResult.denied(bad)
     if abs(lat_deg) > 90.0 or abs(lon_deg) > 180.0:
         return CommandResult.denied("lat/lon out of range")
     x, y, _ = geodetic_to_ned(home[0], home[1], home[2], lat_deg, lon_deg, alt_m)
-    t.x, t.y, t.z = x, y, -float(alt_m)               # ABOVE_HOME: depth = -alt
+    t.x, t.y = x, y
+    if frame in GLOBAL_TERRAIN_FRAMES:                # ABOVE_TERRAIN: alt is the height above the seabed
+        if vel_ignore:
+            return CommandResult.denied("terrain-frame targets need a velocity (ArduSub)")
+        if not alt_m > 0.0:
+            return CommandResult.denied("terrain-frame alt must be a height above the seabed > 0")
+        t.altitude = float(alt_m)
+    else:
+        t.z = -float(alt_m)                           # ABOVE_HOME: depth = -alt
     t.kind = KIND_POSITION if vel_ignore else KIND_POSVEL
     return t
 

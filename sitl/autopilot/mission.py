@@ -9,7 +9,8 @@ Supported commands: NAV_WAYPOINT (16; param1 hold time s, param2 acceptance radi
 NAV_LOITER_UNLIM (17), NAV_LOITER_TIME (19; param1 time s, param3 radius m), NAV_DELAY (93; param1 delay s),
 DO_CHANGE_SPEED (178; param2 speed m/s, <= 0 keeps the speed). Frames: GLOBAL / GLOBAL_INT (depth =
 home_alt - alt), GLOBAL_RELATIVE_ALT / _INT (depth = -alt: ArduSub altitude is negative below the surface)
-and LOCAL_NED (x north, y east, z depth, metres). DO commands may use MAV_FRAME_MISSION.
+LOCAL_NED (x north, y east, z depth, metres) and GLOBAL_TERRAIN_ALT / _INT (z = height above the seabed to
+keep: the leg is flown terrain-following on the DVL altitude). DO commands may use MAV_FRAME_MISSION.
 
 A waypoint counts as reached inside its acceptance radius (horizontal) or when the vehicle passes abeam of it
 (along-track distance beyond the leg length), so a radius smaller than the turning circle cannot make the
@@ -28,15 +29,17 @@ from sitl.autopilot.guidance import los_path, los_to_point
 from sitl.autopilot.types import (
     MAV_CMD_DO_CHANGE_SPEED, MAV_CMD_NAV_DELAY, MAV_CMD_NAV_LOITER_TIME, MAV_CMD_NAV_LOITER_UNLIM,
     MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT, MAV_FRAME_GLOBAL_RELATIVE_ALT,
-    MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, MAV_FRAME_LOCAL_NED, MAV_FRAME_MISSION, MAV_RESULT_UNSUPPORTED,
+    MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, MAV_FRAME_GLOBAL_TERRAIN_ALT, MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+    MAV_FRAME_LOCAL_NED, MAV_FRAME_MISSION, MAV_RESULT_UNSUPPORTED,
     MAV_SEVERITY_INFO, MAV_SEVERITY_WARNING, CommandResult, MissionItem,
 )
 
 NAV_COMMANDS = (MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LOITER_UNLIM, MAV_CMD_NAV_LOITER_TIME)
 SUPPORTED_COMMANDS = NAV_COMMANDS + (MAV_CMD_NAV_DELAY, MAV_CMD_DO_CHANGE_SPEED)
+TERRAIN_FRAMES = (MAV_FRAME_GLOBAL_TERRAIN_ALT, MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
 NAV_FRAMES = (MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT, MAV_FRAME_GLOBAL_RELATIVE_ALT,
-              MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, MAV_FRAME_LOCAL_NED)
-GLOBAL_FRAMES = NAV_FRAMES[:4]
+              MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, MAV_FRAME_LOCAL_NED) + TERRAIN_FRAMES
+GLOBAL_FRAMES = NAV_FRAMES[:4] + TERRAIN_FRAMES
 
 PHASE_IDLE, PHASE_TRANSIT, PHASE_HOLD, PHASE_DONE = "idle", "transit", "hold", "done"
 
@@ -55,6 +58,7 @@ class NavStep:
     radius: float = 0.0      # m; 0 = WPNAV_RADIUS
     hold_s: float = 0.0      # s; inf = loiter forever
     speed: float = 0.0       # DO_CHANGE_SPEED m/s
+    terrain: bool = False    # GLOBAL_TERRAIN_ALT frames: z is the height above the seabed to keep
 
 
 @dataclass(slots=True)
@@ -70,6 +74,7 @@ class NavDemand:
     hold_y: float = 0.0
     hold_radius: float = 0.0
     tracking: bool = False         # on a leg: course is ground-track, so crab compensation applies
+    altitude: float = math.nan     # terrain-following legs: height above the seabed (NaN: use depth)
     target_x: float = math.nan
     target_y: float = math.nan
     target_z: float = math.nan
@@ -104,7 +109,12 @@ def convert_items(items: list[MissionItem], home: tuple[float, float, float], de
                 z = -it.z if relative else home[2] - it.z
             else:
                 x, y, z = it.x, it.y, it.z
-            if z > depth_limit:
+            step.terrain = it.frame in TERRAIN_FRAMES
+            if step.terrain:
+                if not it.z > 0.0:
+                    return CommandResult.denied(f"item {i}: terrain alt must be a height above the seabed > 0")
+                z = it.z
+            elif z > depth_limit:
                 return CommandResult.denied(f"item {i}: depth {z:.1f} m beyond envelope {depth_limit:.1f} m")
             step.x, step.y, step.z = float(x), float(y), max(0.0, float(z))
             if it.command == MAV_CMD_NAV_WAYPOINT:
@@ -224,18 +234,23 @@ class MissionExecutor:
         d.tracking = True
         d.course = chi if dist > radius else bearing
         d.surge = surge
-        d.depth = z0 + (st.z - z0) * frac
-        d.vz_ff = (st.z - z0) / leg * surge if 0.0 < frac < 1.0 and leg > 0.0 else 0.0
+        if st.terrain:
+            d.altitude, d.depth, d.vz_ff = st.z, z, 0.0
+        else:
+            d.altitude = math.nan
+            d.depth = z0 + (st.z - z0) * frac
+            d.vz_ff = (st.z - z0) / leg * surge if 0.0 < frac < 1.0 and leg > 0.0 else 0.0
         d.target_x, d.target_y, d.target_z = st.x, st.y, st.z
         d.wp_dist, d.target_bearing, d.xtrack = dist, bearing, cross
         if dist <= radius or (leg > 0.0 and along >= leg):
             self.last_reached = st.seq
             self.say(MAV_SEVERITY_INFO, f"Reached command #{st.seq}")
             self._last_nav = st
+            z_here = z if st.terrain else st.z        # a terrain waypoint's depth is wherever the seabed put it
             if st.hold_s > 0.0:
-                self._start_hold(now, st.x, st.y, st.z, st.hold_s, radius=st.radius)
+                self._start_hold(now, st.x, st.y, z_here, st.hold_s, radius=st.radius)
             else:
-                self._advance(st.x, st.y, st.z, reached=True)
+                self._advance(st.x, st.y, z_here, reached=True)
 
     def _start_hold(self, now: float, x: float, y: float, z: float, seconds: float, radius: float = 0.0) -> None:
         self.phase = PHASE_HOLD
@@ -249,6 +264,8 @@ class MissionExecutor:
         d.holding, d.tracking = True, False
         d.hold_x, d.hold_y = hx, hy
         d.depth, d.vz_ff = hz, 0.0
+        last = self._last_nav
+        d.altitude = last.z if (last is not None and last.terrain) else math.nan
         d.surge = cfg.LOIT_SPEED
         d.target_x, d.target_y, d.target_z = hx, hy, hz
         d.target_bearing, d.wp_dist = los_to_point(x, y, hx, hy)
