@@ -49,6 +49,13 @@ def test_builtin_route_seeded_budgeted_and_human_output():
     assert a["indices"] == b["indices"] and a["objective"] == b["objective"]
 
 
+def test_verbose_logging_goes_to_stderr_only():
+    proc = run("-vv", "compress", "builtin", "--method", "greedy", "--json")
+    assert proc.returncode == 0
+    assert set(json.loads(proc.stdout)) == KEYS
+    assert "INFO" in proc.stderr or "DEBUG" in proc.stderr
+
+
 def test_output_file_holds_knots_and_pp_form(route_csv, tmp_path):
     path, route = route_csv
     out = tmp_path / "reference.json"
@@ -72,6 +79,8 @@ def test_output_file_holds_knots_and_pp_form(route_csv, tmp_path):
         (["compress", "builtin", "--budget", "lots"], "not an integer"),
         (["compress", "builtin", "--time-limit", "0"], "positive"),
         (["compress", "builtin", "--a-k", "nan"], "finite"),
+        (["compress", "builtin", "--seed", "-1"], "must be >= 0"),
+        (["compress", "builtin", "--position-weight", "-2"], "finite number >= 0"),
         (["compress", "builtin", "--method", "greedy", "--output", "/no/such/dir/ref.json"], "cannot write"),
         (["compress"], "required"),
         ([], "choose a command"),

@@ -75,5 +75,7 @@ def run_optimizer(optimizer: Optimizer, problem: CompressionProblem, seed: int =
     seconds = time.perf_counter() - start
     inc = problem.incumbent
     indices = np.flatnonzero(inc.mask)
+    log.info("%s: K = %d of %d, Phi = %.6f, %d evaluations, %.3f s", optimizer.name, indices.size, problem.n,
+             inc.objective, problem.evaluations, seconds)
     return CompressionResult(optimizer.name, indices, int(indices.size), inc.objective, problem.evaluations,
                              seconds, list(problem.history))
