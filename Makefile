@@ -28,6 +28,8 @@ bench-compress: $(STAMP)
 
 bench-sitl: $(STAMP)
 	$(PY) tests/benchmarks/bench_sitl.py
+	$(PY) tests/benchmarks/bench_sitl_autopilot.py
+	$(PY) tests/benchmarks/bench_sitl_mavlink.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -22,3 +22,17 @@ def test_input_error_is_one_line_naming_file_line_field_rule():
     e = InputError("route.csv", 7, "t", "t must increase (previous 3.0, here 2.5)")
     assert str(e) == "route.csv:7: field 't': t must increase (previous 3.0, here 2.5)"
     assert "\n" not in str(e)
+
+
+def test_input_error_can_be_raised_through_a_context_manager():
+    import contextlib
+
+    @contextlib.contextmanager
+    def reading():
+        yield
+
+    with pytest.raises(InputError) as info:
+        with reading():
+            raise InputError("mission.toml", None, "limits.max_depth_m", "must be > 0")
+    assert info.value.field == "limits.max_depth_m"
+    assert str(info.value) == "mission.toml: field 'limits.max_depth_m': must be > 0"
