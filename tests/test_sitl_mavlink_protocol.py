@@ -385,3 +385,12 @@ def test_input_recording_round_trip_and_bad_lines():
         with pytest.raises(InputError) as err:
             parse_inputs(bad, "rec.txt")
         assert str(err.value).startswith(f"rec.txt:{line}")
+
+
+def test_statustext_chunking_follows_the_mavlink_rule():
+    from sitl.mavlink.server import statustext_messages
+
+    assert [m.id for m in statustext_messages(4, "short", 9)] == [0]
+    chunks = statustext_messages(4, "x" * 100, 9)
+    assert [(m.id, m.chunk_seq, len(m.text)) for m in chunks] == [(9, 0, 50), (9, 1, 50), (9, 2, 0)]
+    assert len(statustext_messages(4, "y" * 1000, 1)) == 4  # capped

@@ -145,6 +145,29 @@ def test_request_message_intervals_home_and_capabilities(server):
     assert kinds.count("ATTITUDE") == 50 and "VFR_HUD" not in kinds and kinds.count("HEARTBEAT") == 1
 
 
+def test_sr0_stream_rate_parameters(server):
+    c = Client(server)
+    assert server.sim.params.get("SR0_EXTRA1") == 10
+    c.send(mavlink2.MAVLink_param_set_message(1, 1, b"SR0_EXTRA1", 4.0, 6))
+    assert c.drain("PARAM_VALUE")[0].param_type == mavlink2.MAV_PARAM_TYPE_INT32
+    c.step(50)
+    assert len(c.drain("ATTITUDE")) == 4
+    late = Client(server, sysid=200)  # a link that connects later starts from the SR0 rates too
+    late.step(50)
+    assert len(late.drain("ATTITUDE")) == 4
+
+
+def test_long_statustext_goes_out_in_chunks(server):
+    c = Client(server)
+    c.send(mavlink2.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 0b110111111000, 1, 2, 3, 0, 0, 0,
+                                                                    0, 0, 0, 0, 0))
+    texts = c.drain("STATUSTEXT")
+    assert len(texts) >= 2 and len({t.id for t in texts}) == 1 and texts[0].id != 0
+    assert [t.chunk_seq for t in texts] == list(range(len(texts)))
+    joined = "".join(t.text for t in texts)
+    assert joined.startswith("SET_POSITION_TARGET_LOCAL_NED: ") and len(joined) > 50
+
+
 def test_timestamps_are_sitl_time(server):
     c = Client(server)
     c.step(100)  # 2 s

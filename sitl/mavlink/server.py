@@ -40,7 +40,7 @@ from sitl.mavlink.mission_service import MissionService, StoredItem
 from sitl.mavlink.params_service import ParamService
 from sitl.mavlink.replay import HEADER, RecordedInput, format_input
 from sitl.mavlink.signing import SigningPolicy
-from sitl.mavlink.streams import StreamScheduler
+from sitl.mavlink.streams import DEFAULT_GROUP_RATES_HZ, MAX_RATE_HZ, STREAM_RATE_PARAMS, StreamScheduler
 from sitl.mavlink.telemetry import FIRMWARE_VERSION, TelemetryBuilder
 
 log = logging.getLogger(__name__)
@@ -49,12 +49,25 @@ log = logging.getLogger(__name__)
 REJECTION_TEXT_INTERVAL_S = 1.0  # the same rejection STATUSTEXT at most once a second (wall)
 MAX_POLL_S = 0.05
 STATUSTEXT_LEN = 50
+STATUSTEXT_MAX_CHUNKS = 4
 BANNER = "ventnav SITL {}.{}.{} (ArduSub-compatible)".format(*FIRMWARE_VERSION)
 LOAD_WINDOW_S = 1.0
 
 OWN_COMPONENTS = (0, mavlink2.MAV_COMP_ID_AUTOPILOT1)
 # messages whose target fields are a *reply address*, not a destination filter
 UNFILTERED = frozenset({"PING", "TIMESYNC", "HEARTBEAT"})
+
+
+def statustext_messages(severity: int, text: str, text_id: int) -> list:
+    """One STATUSTEXT (id 0) for up to 50 bytes, else chunks sharing ``text_id`` with chunk_seq 0, 1, ...
+    A text that is an exact multiple of 50 bytes gets an empty final chunk, so receivers see the end."""
+    raw = text.encode("ascii", errors="replace")[:STATUSTEXT_MAX_CHUNKS * STATUSTEXT_LEN - 1]
+    if len(raw) <= STATUSTEXT_LEN:
+        return [mavlink2.MAVLink_statustext_message(int(severity), raw)]
+    chunks = [raw[i:i + STATUSTEXT_LEN] for i in range(0, len(raw), STATUSTEXT_LEN)]
+    if len(chunks[-1]) == STATUSTEXT_LEN:
+        chunks.append(b"")
+    return [mavlink2.MAVLink_statustext_message(int(severity), chunk, text_id, seq) for seq, chunk in enumerate(chunks)]
 
 
 class SitlServer:
@@ -81,7 +94,7 @@ class SitlServer:
         self.commands = CommandHandler(self)
         self.fault_seed = int(getattr(getattr(sim, "plant", None), "seed", 0) if fault_seed is None else fault_seed)
         self._cli_outages = tuple(link_outages)
-        self._define_fault_params()
+        self._define_params()
         if params_file and os.path.exists(params_file):
             for warning in sim.params.load(params_file):  # bad lines raise InputError (file:line: rule)
                 log.warning("%s", warning)
@@ -97,18 +110,31 @@ class SitlServer:
         self._load_permille = 0
         self.rejections = 0
         self._record = None
+        self._text_id = 0
         self._replay: deque = deque()
         self._replay_links: dict[int, Link] = {}
 
     # --- setup ---------------------------------------------------------------------------------------
-    def _define_fault_params(self) -> None:
+    def _define_params(self) -> None:
+        """SIM_LINK_* (link faults) and SR0_* (default stream rates) join the vehicle's ParameterStore."""
         from sitl.params import ParamDef
 
-        for name, default, lo, hi, desc in LINK_FAULT_PARAMS:
-            if name not in self.sim.params:
-                self.sim.params.define(ParamDef(name, default, lo, hi, desc))
+        defs = [ParamDef(name, default, lo, hi, desc) for name, default, lo, hi, desc in LINK_FAULT_PARAMS]
+        defs += [ParamDef(name, DEFAULT_GROUP_RATES_HZ[group], 0, MAX_RATE_HZ,
+                          f"Stream rate (Hz) of MAV_DATA_STREAM {group} on every link", integer=True)
+                 for name, group in STREAM_RATE_PARAMS.items()]
+        for d in defs:
+            if d.name not in self.sim.params:
+                self.sim.params.define(d)
+
+    def _group_rates(self) -> dict[int, float]:
+        return {group: float(self.sim.params.get(name)) for name, group in STREAM_RATE_PARAMS.items()}
 
     def _on_param_change(self, name: str, value: float) -> None:
+        group = STREAM_RATE_PARAMS.get(name)
+        if group is not None:
+            for link in self.links:
+                link.streams.set_stream_rate(group, float(value), value > 0)
         if name.startswith("SIM_LINK_"):
             self.fault_config = LinkFaultConfig.from_params(self.sim.params, self._cli_outages)
             for link in self.links:
@@ -119,7 +145,7 @@ class SitlServer:
         self._link_counter = max(self._link_counter + 1, link_id or 0)
         link = Link(name, write, self.sysid, link_id=link_id or self._link_counter, stream=stream, signing=self.signing,
                     faults=self.fault_config, fault_seed=self.fault_seed)
-        link.streams = StreamScheduler()
+        link.streams = StreamScheduler(self._group_rates())
         return link
 
     def attach_link(self, name: str, write, stream: bool = True, link_id: int | None = None) -> Link:
@@ -204,8 +230,13 @@ class SitlServer:
             link.send(msg, now)
 
     def statustext(self, severity: int, text: str) -> None:
-        raw = text.encode("ascii", errors="replace")[:STATUSTEXT_LEN]
-        self.broadcast(mavlink2.MAVLink_statustext_message(int(severity), raw))
+        """STATUSTEXT to every link; longer texts go out in 50-byte chunks with an id (MAVLink 2 rule)."""
+        for msg in statustext_messages(severity, text, self._next_text_id()):
+            self.broadcast(msg)
+
+    def _next_text_id(self) -> int:
+        self._text_id = self._text_id % 0xFFFF + 1
+        return self._text_id
 
     def reject(self, link: Link, text: str) -> None:
         """Log a rejected input and tell the ground stations (one STATUSTEXT per text per second)."""

@@ -41,6 +41,11 @@ DEFAULT_GROUP_RATES_HZ: dict[int, float] = {
     RAW_SENSORS: 2.0, EXTENDED_STATUS: 2.0, RC_CHANNELS: 2.0, POSITION: 3.0,
     EXTRA1: 10.0, EXTRA2: 10.0, EXTRA3: 3.0,
 }
+# ArduPilot's SR0_* parameters (Hz, integer), one per group; they set every link's group rates here
+STREAM_RATE_PARAMS: dict[str, int] = {
+    "SR0_RAW_SENS": RAW_SENSORS, "SR0_EXT_STAT": EXTENDED_STATUS, "SR0_RC_CHAN": RC_CHANNELS,
+    "SR0_POSITION": POSITION, "SR0_EXTRA1": EXTRA1, "SR0_EXTRA2": EXTRA2, "SR0_EXTRA3": EXTRA3,
+}
 HEARTBEAT_INTERVAL_S = 1.0
 MAX_RATE_HZ = 50.0  # ArduPilot caps a stream at the main-loop rate; we cap at the physics rate
 
