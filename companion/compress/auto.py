@@ -2,7 +2,8 @@
 
 Greedy removal/merging and best-improvement local descent (``greedy.py``), then iterated local search
 (``ils.py``) until the time limit, the budget, or ``patience`` rounds without improvement. Every reported
-Phi is exact. Default time limit: 1 s for routes up to 500 points, then 1 s per 250 points (4 s at 1000).
+Phi is exact. Default time limit: 1 s for routes up to 500 points, then 1 s per 250 points (4 s at 1000),
+at most 10 s.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from companion.compress.problem import CompressionProblem
 SECONDS_BASE = 1.0  # time limit for routes up to POINTS_BASE points
 POINTS_BASE = 500
 SECONDS_PER_POINT_ABOVE = 1.0 / 250
+SECONDS_MAX = 10.0  # default cap for very long routes (the best subset so far is returned)
 # a narrow window makes each ILS round cheap; its cruder predictions are caught by the exact check.
 # Measured (1 s, 2-3 seeds): window 2 beat 3 and 4 on the figure-eight, random-500/1000 and built-in routes
 AUTO_WINDOW = 2
@@ -35,7 +37,7 @@ class Auto(Optimizer):
             return self.time_limit
         if problem.n <= POINTS_BASE:
             return SECONDS_BASE
-        return problem.n * SECONDS_PER_POINT_ABOVE
+        return min(problem.n * SECONDS_PER_POINT_ABOVE, SECONDS_MAX)
 
     def search(self, problem: CompressionProblem, rng: np.random.Generator) -> None:
         ls, state = greedy_then_descend(problem, self.window)
