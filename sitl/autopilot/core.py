@@ -588,11 +588,11 @@ class Autopilot:
         self._ref_vz = vz_ff
         self._ref_yaw_rate = 0.0
 
-    def _steady(self, heading: float, surge: float, depth: float, vz_ff: float) -> None:
-        """Hold a heading (not a course) at a surge speed and a depth reference."""
+    def _steady(self, heading: float, surge: float, depth: float, vz_ff: float, yaw_rate: float = 0.0) -> None:
+        """Hold (or turn with ``yaw_rate`` feed-forward) a heading, not a course, at a surge and a depth."""
         self._lateral, self._vertical, self._thrust = L_HEADING, V_DEPTH, T_SPEED
         self._ref_heading, self._ref_surge, self._ref_depth, self._ref_vz = heading, surge, depth, vz_ff
-        self._ref_yaw_rate = 0.0
+        self._ref_yaw_rate = yaw_rate
 
     def _fly_hold(self, s) -> None:
         hx, hy, hz, radius = self._hold
@@ -686,7 +686,8 @@ class Autopilot:
             else:   # no horizontal velocity: a torpedo cannot hover, so it keeps steerage on a heading
                 self._steady(t.yaw if t.yaw is not None else self._ref_heading, cfg.SPD_MIN, t.z, vz)
         elif kind == KIND_DEPTH:
-            self._steady(t.yaw if t.yaw is not None else self._ref_heading, cruise, t.z, 0.0)
+            self._steady(t.yaw if t.yaw is not None else self._ref_heading, cruise, t.z, 0.0,
+                         t.yaw_rate if t.yaw_rate is not None else 0.0)
         else:   # attitude
             self._lateral, self._vertical, self._thrust = L_HEADING, V_PITCH, T_SPEED
             pmax = math.radians(cfg.PITCH_MAX)
