@@ -14,7 +14,7 @@ import os
 from protocols.geo import DEFAULT_HOME
 from sitl.autopilot import Autopilot
 from sitl.params import ParameterStore
-from sitl.plant import Plant
+from sitl.plant import DEFAULT_DT_S, Plant
 from sitl.sensors import SensorReadings
 from sitl.vehicle import load_vehicle
 
@@ -51,15 +51,19 @@ def scenario_home(scenario) -> tuple[float, float, float]:
 class Simulator:
     """Physics plus autopilot plus parameters, stepped directly (see the module docstring)."""
 
-    def __init__(self, scenario="default", *, vehicle: str | None = None, seed: int = 0, dt: float = 0.02,
-                 params_file: str | None = None) -> None:
+    def __init__(self, scenario="default", *, vehicle: str | None = None, seed: int | None = None,
+                 dt: float | None = None, params_file: str | None = None) -> None:
+        """``seed`` and ``dt`` default to the scenario's own (``seed``, ``dt_s``), else 0 and 0.02 s."""
         self.scenario = _load_scenario(scenario)
         sc = self.scenario
+        seed = int(getattr(sc, "seed", 0)) if seed is None else seed
+        dt = float(getattr(sc, "dt", DEFAULT_DT_S)) if dt is None else dt
         vehicle_params = load_vehicle(vehicle if vehicle is not None else getattr(sc, "vehicle", "remus100"))
         self.plant = Plant(vehicle_params, getattr(sc, "environment", None), dt=dt, seed=seed,
                            eta0=getattr(sc, "eta0", None), nu0=getattr(sc, "nu0", None),
                            sensor_config=getattr(sc, "sensor_config", None),
                            fault_schedule=getattr(sc, "faults", ()) or ())
+        self.seed = seed
         self.home = scenario_home(sc)
         self.params = ParameterStore()
         self.autopilot = Autopilot(self.params, vehicle=vehicle_params, home=self.home)

@@ -47,6 +47,12 @@ def test_disarmed_vehicle_gets_neutral_commands():
     assert np.allclose(sim.plant.actuators, 0.0)
 
 
+def test_seed_and_dt_default_to_the_scenarios():
+    assert Simulator("pool").seed == 1 and Simulator("pool").plant.seed == 1       # pool.toml: seed = 1
+    assert Simulator("pool", seed=5).plant.seed == 5
+    assert Simulator("default").dt == 0.02 and Simulator("default", dt=0.01).dt == 0.01
+
+
 def test_vehicle_override_and_bad_scenario():
     sim = Simulator("pool", vehicle="remus100", seed=4)
     assert sim.plant.vehicle.name == "remus100"
