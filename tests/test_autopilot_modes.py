@@ -148,3 +148,14 @@ def test_invalid_sensor_readings_make_the_outputs_neutral_not_nan():
     cmd = ap.update(sim.time_s + 0.04, sim.sensors)
     assert all(math.isfinite(v) for v in (cmd.rudder_rad, cmd.stern_rad, cmd.rpm)) and cmd.rpm > 0
     assert "Sensors valid again" in [t for _, t in ap.drain_statustext()]
+
+
+def test_orbit_feed_forward_does_not_leak_into_the_next_mode():
+    sim = armed_in(make_sim(u=1.2, z=8.0), SubMode.POSHOLD)
+    fly(sim, 20.0)                                             # orbiting: turn-rate feed-forward active
+    ap = sim.autopilot
+    assert ap.set_mode(sim.time_s, SubMode.ALT_HOLD).accepted
+    fly(sim, 15.0)                                             # settle on the heading held at the switch
+    psi0 = sim.plant.eta[5]
+    rows = fly(sim, 20.0)
+    assert abs(math.degrees(rows[-1, 6] - psi0)) < 2.0         # holds it: no leftover turn

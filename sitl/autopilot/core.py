@@ -430,7 +430,7 @@ class Autopilot:
         self._lateral, self._vertical, self._thrust = L_RUDDER, V_STERN, T_RPM
         self._direct_rudder = self._direct_stern = self._direct_rpm = 0.0
         self._ref_heading = self._ref_depth = self._ref_pitch = self._ref_vz = self._ref_surge = 0.0
-        self._ref_yaw_rate = 0.0                  # heading-rate feed-forward (orbits), rad/s
+        self._ref_yaw_rate = 0.0                  # heading-rate feed-forward (orbits, yaw_rate targets), rad/s
         self._auto_holding = False
         self._hold_altitude = math.nan
         self._seabed_est: float | None = None
@@ -456,6 +456,8 @@ class Autopilot:
         self._auto_holding = False
         self._position_target = None
         self._min_depth_ref = 0.0
+        self._ref_yaw_rate = 0.0
+        self._seabed_est, self._terrain_lost = None, False
         if s is not None:
             self._ref_heading = wrap_2pi(s.yaw_rad)
             self._ref_depth = s.depth_m
@@ -529,6 +531,7 @@ class Autopilot:
                          -PILOT_HEADING_LEAD, PILOT_HEADING_LEAD)
             self._ref_heading = wrap_2pi(psi + lead)     # the reference never runs far ahead of the vehicle
         self._lateral = L_HEADING
+        self._ref_yaw_rate = 0.0
 
     def _run_manual(self, now: float) -> None:
         x, _, z, r = self._sticks(now)
@@ -574,6 +577,7 @@ class Autopilot:
             self._direct_rudder = self._direct_stern = self._direct_rpm = 0.0
             return
         self._lateral, self._vertical, self._thrust = L_HEADING, V_DEPTH, T_SPEED
+        self._ref_yaw_rate = 0.0
         self._min_depth_ref = -1.0              # aim above the surface so the hull breaks it
         self._ref_depth, self._ref_vz = -1.0, 0.0
         self._ref_surge = cfg.WPNAV_SPEED * 0.01
