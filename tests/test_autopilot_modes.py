@@ -152,10 +152,12 @@ def test_invalid_sensor_readings_make_the_outputs_neutral_not_nan():
 
 def test_orbit_feed_forward_does_not_leak_into_the_next_mode():
     sim = armed_in(make_sim(u=1.2, z=8.0), SubMode.POSHOLD)
-    fly(sim, 20.0)                                             # orbiting: turn-rate feed-forward active
+    fly(sim, 20.0)
     ap = sim.autopilot
-    assert ap.set_mode(sim.time_s, SubMode.ALT_HOLD).accepted
-    fly(sim, 15.0)                                             # settle on the heading held at the switch
-    psi0 = sim.plant.eta[5]
-    rows = fly(sim, 20.0)
-    assert abs(math.degrees(rows[-1, 6] - psi0)) < 2.0         # holds it: no leftover turn
+    assert ap._ref_yaw_rate > 0.0                              # orbiting: U/R turn-rate feed-forward
+    for mode in (SubMode.ALT_HOLD, SubMode.STABILIZE, SubMode.SURFACE):
+        assert ap.set_mode(sim.time_s, SubMode.POSHOLD).accepted
+        fly(sim, 5.0)
+        assert ap.set_mode(sim.time_s, mode).accepted
+        fly(sim, 0.1)
+        assert ap._ref_yaw_rate == 0.0, mode
