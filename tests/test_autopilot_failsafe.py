@@ -120,3 +120,18 @@ def test_crash_check_is_off_in_manual_for_attitude():
     sim.plant.faults.stern_jammed_rad = math.radians(15.0)
     fly(sim, 8.0)
     assert not sim.autopilot.status().failsafe.crash and sim.autopilot.armed
+
+
+def test_pilot_input_failsafe_ardusub_style_is_off_by_default():
+    sim = armed_in(make_sim(z=8.0, u=1.5), SubMode.ALT_HOLD)
+    fly(sim, 10.0)                                             # no joystick at all
+    assert sim.autopilot.armed and not sim.autopilot.status().failsafe.pilot
+    for setting, armed_after in ((1, True), (2, False)):
+        sim = armed_in(make_sim(z=8.0, u=1.5, params={"FS_PILOT_INPUT": setting}), SubMode.ALT_HOLD)
+        sticks = lambda s: s.autopilot.manual_control(s.time_s, 0, 0, 500, 0)
+        fly(sim, 6.0, sticks, every=1.0)                       # a joystick at 1 Hz: fine
+        assert not sim.autopilot.status().failsafe.pilot
+        fly(sim, 3.5)                                          # the joystick stops
+        ap = sim.autopilot
+        assert ap.armed == armed_after and (ap.status().failsafe.pilot or not armed_after)
+        assert "Lost manual control" in texts(sim)

@@ -15,6 +15,8 @@ FS_GCS_DISABLED, FS_GCS_WARN_ONLY, FS_GCS_DISARM, FS_GCS_DEPTH_HOLD, FS_GCS_SURF
 FS_LEAK_DISABLED, FS_LEAK_WARN_ONLY, FS_LEAK_SURFACE = 0, 1, 2
 # FS_CRASH_CHECK values (ArduSub)
 FS_CRASH_DISABLED, FS_CRASH_WARN_ONLY, FS_CRASH_DISARM = 0, 1, 2
+# FS_PILOT_INPUT values (ArduSub)
+FS_PILOT_DISABLED, FS_PILOT_WARN_ONLY, FS_PILOT_DISARM = 0, 1, 2
 # FS_DEPTH_ENABLE values (ventnav: ArduSub has no depth envelope)
 FS_DEPTH_DISABLED, FS_DEPTH_WARN_ONLY, FS_DEPTH_HOLD, FS_DEPTH_SURFACE = 0, 1, 2, 3
 
@@ -73,7 +75,9 @@ AUTOPILOT_PARAMS: tuple[ParamDef, ...] = (
       "Max depth: 0 off, 1 warn, 2 hold shallower, 3 surface", True),
     P("FS_DEPTH_MAX", 100.0, 1.0, 6000.0, "Depth envelope (m)"),
     P("FS_DEPTH_MARGIN", 2.0, 0.1, 100.0, "Depth targets stay this far above FS_DEPTH_MAX (m)"),
-    P("FS_PILOT_TIMEOUT", 3.0, 0.1, 30.0, "Sticks count as centred after no MANUAL_CONTROL for (s)"),
+    P("FS_PILOT_INPUT", FS_PILOT_DISABLED, 0, 2,
+      "No MANUAL_CONTROL for FS_PILOT_TIMEOUT: 0 off, 1 warn, 2 disarm (ArduSub default 2)", True),
+    P("FS_PILOT_TIMEOUT", 3.0, 0.1, 30.0, "Pilot input timeout; sticks count as centred after it (s)"),
     P("SURFACE_DEPTH", -20.0, -100.0, 0.0, "Depth at which the vehicle counts as surfaced (cm, negative)"),
     P("ARMING_CHECK", 1, 0, 1, "Pre-arm checks: 1 on, 0 off", True),
 )

@@ -126,6 +126,7 @@ class Autopilot:
         self._now = 0.0
         self._pilot = (0, 0, 500, 0)
         self._pilot_t = -math.inf
+        self._armed_t = -math.inf
         self._sideslip = 0.0
         self.guided: GuidedTarget | None = None
         self._guided_reached = False
@@ -189,6 +190,7 @@ class Autopilot:
         if s is None:
             return self._refuse_arm("Arm: no sensor data yet", MAV_RESULT_TEMPORARILY_REJECTED)
         self.armed = True
+        self._armed_t = now
         self.failsafe.reset_crash()
         self._reset_loops()
         self._enter_mode(self.mode, now)
@@ -371,7 +373,7 @@ class Autopilot:
         self._update_sideslip(s, dt)
         pitch_error = (self._ref_pitch - s.pitch_rad) if self._vertical != V_STERN and self.armed else None
         events = self.failsafe.check(now, s, self.cfg, armed=self.armed, manual=self.mode == SubMode.MANUAL,
-                                     pitch_error=pitch_error)
+                                     pitch_error=pitch_error, last_pilot_input=max(self._pilot_t, self._armed_t))
         for ev in events:
             self._apply_failsafe(ev, now)
         if not self.armed:
@@ -757,7 +759,7 @@ class Autopilot:
             wp_dist=self._wp_dist, alt_error=alt_error, aspd_error=aspd_error, xtrack_error=self._xtrack,
             position_target=self._position_target if self.mode in (SubMode.GUIDED, SubMode.AUTO) else None,
             servo_pwm=pwm,
-            failsafe=FailsafeFlags(gcs=fs.gcs, leak=fs.leak, depth=fs.depth, crash=fs.crash,
+            failsafe=FailsafeFlags(gcs=fs.gcs, leak=fs.leak, depth=fs.depth, crash=fs.crash, pilot=fs.pilot,
                                    target_timeout=self.target_timeout),
             target_depth=depth_ref if vertical_depth else None,
             target_heading=math.degrees(wrap_2pi(self._ref_heading)) if lateral else None,

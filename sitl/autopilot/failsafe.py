@@ -8,6 +8,8 @@ autopilot to take; it clears (with a notice) when the condition goes away. Actio
 * Leak (FS_LEAK_ENABLE): 1 warn, 2 SURFACE.
 * Depth envelope (FS_DEPTH_ENABLE, deeper than FS_DEPTH_MAX): 1 warn, 2 hold FS_DEPTH_MARGIN shallower than the
   envelope (ALT_HOLD), 3 SURFACE. Separately, every depth reference is clamped to the envelope.
+* Pilot input (FS_PILOT_INPUT, no MANUAL_CONTROL for FS_PILOT_TIMEOUT s while armed; ArduSub's default is
+  2 = disarm, here 0 = off because a companion flying GUIDED/AUTO sends no joystick): 1 warn, 2 disarm.
 * Crash (FS_CRASH_CHECK): seabed contact (altitude < FS_CRASH_ALT for 0.5 s) or, outside MANUAL, a pitch-loop
   error or roll beyond FS_CRASH_ANGLE for FS_CRASH_TIME s (ArduSub crash_check.cpp uses 30 deg / 2 s on the
   attitude error; a torpedo's heading error is large in every turn, so only pitch and roll count): 1 warn,
@@ -21,7 +23,8 @@ from dataclasses import dataclass
 
 from sitl.autopilot.config import (
     FS_CRASH_DISABLED, FS_CRASH_DISARM, FS_DEPTH_DISABLED, FS_DEPTH_HOLD, FS_DEPTH_SURFACE, FS_GCS_DEPTH_HOLD,
-    FS_GCS_DISABLED, FS_GCS_DISARM, FS_GCS_SURFACE, FS_LEAK_DISABLED, FS_LEAK_SURFACE,
+    FS_GCS_DISABLED, FS_GCS_DISARM, FS_GCS_SURFACE, FS_LEAK_DISABLED, FS_LEAK_SURFACE, FS_PILOT_DISABLED,
+    FS_PILOT_DISARM,
 )
 from sitl.autopilot.types import MAV_SEVERITY_CRITICAL, MAV_SEVERITY_EMERGENCY, MAV_SEVERITY_NOTICE
 
@@ -40,7 +43,7 @@ class FailsafeEvent:
 
 class FailsafeMonitor:
     def __init__(self) -> None:
-        self.gcs = self.leak = self.depth = self.crash = False
+        self.gcs = self.leak = self.depth = self.crash = self.pilot = False
         self.last_gcs_heartbeat: float | None = None
         self._attitude_bad_since: float | None = None
         self._seabed_since: float | None = None
@@ -54,12 +57,13 @@ class FailsafeMonitor:
 
     @property
     def any(self) -> bool:
-        return self.gcs or self.leak or self.depth or self.crash
+        return self.gcs or self.leak or self.depth or self.crash or self.pilot
 
-    def check(self, now: float, s, cfg, *, armed: bool, manual: bool, pitch_error: float | None
-              ) -> list[FailsafeEvent]:
+    def check(self, now: float, s, cfg, *, armed: bool, manual: bool, pitch_error: float | None,
+              last_pilot_input: float = -math.inf) -> list[FailsafeEvent]:
         events: list[FailsafeEvent] = []
         self._check_gcs(now, cfg, armed, events)
+        self._check_pilot(now, cfg, armed, last_pilot_input, events)
         self._check_leak(s, cfg, armed, events)
         self._check_depth(s, cfg, armed, events)
         self._check_crash(now, s, cfg, armed, manual, pitch_error, events)
@@ -81,6 +85,18 @@ class FailsafeMonitor:
         elif not lost and self.gcs:
             self.gcs = False
             events.append(FailsafeEvent("gcs", "clear", MAV_SEVERITY_NOTICE, "GCS failsafe cleared"))
+
+    def _check_pilot(self, now: float, cfg, armed: bool, last_input: float, events: list) -> None:
+        """ArduSub failsafe_pilot_input_check: no MANUAL_CONTROL within FS_PILOT_TIMEOUT while armed.
+        ``last_input`` counts arming as an input, so a vehicle armed without a joystick gets the timeout."""
+        enabled = int(cfg.FS_PILOT_INPUT)
+        if enabled == FS_PILOT_DISABLED or not armed or now - last_input <= cfg.FS_PILOT_TIMEOUT:
+            self.pilot = False
+            return
+        if not self.pilot:
+            self.pilot = True
+            action = ACTION_DISARM if enabled == FS_PILOT_DISARM else ACTION_WARN
+            events.append(FailsafeEvent("pilot", action, MAV_SEVERITY_CRITICAL, "Lost manual control"))
 
     def _check_leak(self, s, cfg, armed: bool, events: list) -> None:
         enabled = int(cfg.FS_LEAK_ENABLE)

@@ -126,11 +126,12 @@ class FailsafeFlags:
     leak: bool = False
     depth: bool = False
     crash: bool = False
+    pilot: bool = False              # no MANUAL_CONTROL within FS_PILOT_TIMEOUT (FS_PILOT_INPUT)
     target_timeout: bool = False     # GUIDED target expired (ArduSub does not count this as a failsafe)
 
     @property
     def any(self) -> bool:
-        return self.gcs or self.leak or self.depth or self.crash
+        return self.gcs or self.leak or self.depth or self.crash or self.pilot
 
 
 @dataclass(frozen=True)
