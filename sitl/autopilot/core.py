@@ -589,7 +589,7 @@ class Autopilot:
         self._lateral, self._vertical, self._thrust = L_HEADING, V_DEPTH, T_SPEED
         beta = self._sideslip if self.cfg.CRAB_COMP else 0.0
         self._ref_heading = heading_from_course(course, beta)
-        self._ref_surge = surge
+        self._ref_surge = min(surge, self._max_speed())
         self._ref_depth = depth
         self._ref_vz = vz_ff
         self._ref_yaw_rate = 0.0
