@@ -3,6 +3,7 @@ link-fault parameters, determinism of the lockstep mode, and the serial transpor
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import pty
@@ -155,6 +156,9 @@ def test_sr0_stream_rate_parameters(server):
     late = Client(server, sysid=200)  # a link that connects later starts from the SR0 rates too
     late.step(50)
     assert len(late.drain("ATTITUDE")) == 4
+    server.detach_link(late.link)
+    late.step(50)
+    assert late.drain() == [] and late.link not in server.links
 
 
 def test_long_statustext_goes_out_in_chunks(server):
@@ -434,8 +438,8 @@ def test_signing_rejects_unsigned_commands_and_setup_signing_rotates_the_key():
 
 
 # --- bad input -----------------------------------------------------------------------------------------
-def _fuzz(server, rng, rounds: int) -> Client:
-    c = Client(server)
+def _fuzz(server, rng, rounds: int, c: Client | None = None) -> Client:
+    c = c or Client(server)
     templates = [
         mavlink2.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),
         mavlink2.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 0, 1, 2, 3, 0, 0, 0, 0, 0, 0, 0, 0),
@@ -464,13 +468,13 @@ def _fuzz(server, rng, rounds: int) -> Client:
                     frame[int(rng.integers(0, len(frame)))] ^= 1 << int(rng.integers(0, 8))
             c.raw(bytes(frame))
         c.step()
+        c.frames.clear()
     return c
 
 
 def test_bad_input_never_crashes_and_the_vehicle_keeps_flying(server):
     c = _fuzz(server, np.random.default_rng(1), 400)
     t_before = server.now
-    c.frames.clear()
     c.step(50)
     assert server.now == pytest.approx(t_before + 1.0)
     assert [m.get_type() for m in c.drain()].count("HEARTBEAT") == 1
@@ -479,12 +483,25 @@ def test_bad_input_never_crashes_and_the_vehicle_keeps_flying(server):
 
 
 @pytest.mark.slow
-def test_bad_input_soak():
+def test_bad_input_soak_does_not_leak():
+    import tracemalloc
+
     srv = make_server(seed=3)
     try:
-        _fuzz(srv, np.random.default_rng(2), 20_000)
+        rng = np.random.default_rng(2)
+        c = _fuzz(srv, rng, 5_000)
+        logging.disable(logging.CRITICAL)  # pytest keeps every captured log record: not the SITL's memory
+        tracemalloc.start()
+        before = tracemalloc.take_snapshot()
+        _fuzz(srv, rng, 20_000, c)
+        diffs = tracemalloc.take_snapshot().compare_to(before, "lineno")
+        tracemalloc.stop()
+        grown = sum(d.size_diff for d in diffs)
         assert all(math.isfinite(v) for v in srv.sim.plant.eta)
+        top = "\n".join(str(d) for d in diffs[:5])
+        assert grown < 1_000_000, f"memory grew by {grown} bytes over 20k hostile inputs:\n{top}"
     finally:
+        logging.disable(logging.NOTSET)
         srv.close()
 
 

@@ -47,6 +47,7 @@ log = logging.getLogger(__name__)
 
 # Parameters
 REJECTION_TEXT_INTERVAL_S = 1.0  # the same rejection STATUSTEXT at most once a second (wall)
+REJECTION_TEXT_MEMORY = 256
 MAX_POLL_S = 0.05
 STATUSTEXT_LEN = 50
 STATUSTEXT_MAX_CHUNKS = 4
@@ -154,6 +155,12 @@ class SitlServer:
         self._attached.append(link)
         return link
 
+    def detach_link(self, link: Link) -> None:
+        """Forget an attached link (the in-process peer went away)."""
+        link.closed = True
+        if link in self._attached:
+            self._attached.remove(link)
+
     # --- record / replay of inbound bytes (sitl.mavlink.replay) --------------------------------------
     def record_inputs(self, fh) -> None:
         """Write every chunk of inbound bytes, with the step it is applied before, to text file ``fh``."""
@@ -244,6 +251,9 @@ class SitlServer:
         log.warning("%s: rejected %s", link.name, text)
         wall = time.monotonic()
         if wall - self._last_text.get(text, -math.inf) >= REJECTION_TEXT_INTERVAL_S:
+            if len(self._last_text) >= REJECTION_TEXT_MEMORY:  # hostile input makes endless distinct texts
+                self._last_text = {t: w for t, w in self._last_text.items()
+                                   if wall - w < REJECTION_TEXT_INTERVAL_S}
             self._last_text[text] = wall
             self.statustext(mavlink2.MAV_SEVERITY_WARNING, text)
 
