@@ -39,7 +39,8 @@ def test_guided_terrain_target_keeps_the_height_above_a_sloping_seabed():
     late = rows[:, 0] > 50.0
     assert np.abs(altitude(rows[late]) - 4.0).max() < 0.3           # 4 m above the seabed as it rises
     assert rows[late, 3].max() - rows[late, 3].min() > 2.5          # ... so the depth changed by metres
-    assert sim.autopilot.status().guided_kind == "posvel"
+    st = sim.autopilot.status()
+    assert st.guided_kind == "posvel" and abs(st.position_target.z - sim.plant.eta[2]) < 0.5
 
 
 def test_terrain_targets_need_a_velocity_and_a_positive_height():

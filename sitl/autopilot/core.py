@@ -706,6 +706,8 @@ class Autopilot:
         yaw = t.yaw if t.yaw is not None else 0.0
         yaw_rate = t.yaw_rate if t.yaw_rate is not None else 0.0
         x, y, z = t.position_at(now)
+        if t.altitude is not None:          # terrain following: report the depth it flies to
+            z = self._ref_depth
         return PositionTarget(t.type_mask, x, y, z, t.vx, t.vy, t.vz, yaw, yaw_rate)
 
     # ---- failsafe actions ----------------------------------------------------------------------------
