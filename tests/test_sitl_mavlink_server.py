@@ -156,6 +156,7 @@ def test_sr0_stream_rate_parameters(server):
     late = Client(server, sysid=200)  # a link that connects later starts from the SR0 rates too
     late.step(50)
     assert len(late.drain("ATTITUDE")) == 4
+    late.drain()
     server.detach_link(late.link)
     late.step(50)
     assert late.drain() == [] and late.link not in server.links
