@@ -5,8 +5,8 @@ sets a whole group's rate; MAV_CMD_SET_MESSAGE_INTERVAL overrides one message (i
 restores the group default). HEARTBEAT is always 1 Hz. Schedules run on SITL time, so the same run at
 any speed (or in lockstep) emits the same messages at the same SITL instants.
 
-Default group rates (Hz) are ArduSub's SR0_* defaults as far as we could establish them (see
-``DEFAULT_GROUP_RATES_HZ``).
+Default group rates (Hz) are ArduSub's: ``AP_MAV_DEFAULT_STREAM_RATE_*`` for APM_BUILD_ArduSub in
+ArduPilot's ``libraries/GCS_MAVLink/GCS_MAVLink_Parameters.cpp`` (RAW_CTRL, PARAMS and ADSB are 0 there).
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ STREAM_GROUPS: dict[int, tuple[str, ...]] = {
     EXTRA2: ("VFR_HUD",),
     EXTRA3: ("SYSTEM_TIME",),
 }
-# ArduSub SR0_* defaults: RAW_SENS 2, EXT_STAT 2, RC_CHAN 2, POSITION 3, EXTRA1 10, EXTRA2 10, EXTRA3 3
+# ArduSub defaults: RAW_SENS 2, EXT_STAT 2, RC_CHAN 2, POSITION 3, EXTRA1 10, EXTRA2 10, EXTRA3 3
 DEFAULT_GROUP_RATES_HZ: dict[int, float] = {
     RAW_SENSORS: 2.0, EXTENDED_STATUS: 2.0, RC_CHANNELS: 2.0, POSITION: 3.0,
     EXTRA1: 10.0, EXTRA2: 10.0, EXTRA3: 3.0,
