@@ -123,7 +123,6 @@ class Autopilot:
         self._texts: deque[tuple[int, str]] = deque(maxlen=STATUSTEXT_QUEUE)
         self._sensors = None
         self._t_last: float | None = None
-        self._now = 0.0
         self._pilot = (0, 0, 500, 0)
         self._pilot_t = -math.inf
         self._armed_t = -math.inf
@@ -364,7 +363,6 @@ class Autopilot:
         """One autopilot cycle: failsafes, mode guidance, inner loops -> ActuatorCommand."""
         dt = 0.0 if self._t_last is None else clamp(now - self._t_last, 0.0, DT_MAX)
         self._t_last = now
-        self._now = now
         self._dt = dt
         s = self._sensors = sensors
         if not self._sensors_valid(s):

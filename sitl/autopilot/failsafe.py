@@ -1,4 +1,4 @@
-"""Failsafe monitors: GCS heartbeat loss, leak, depth envelope and crash check (ArduSub failsafe.cpp style).
+"""Failsafe monitors: GCS heartbeat loss, pilot input, leak, depth envelope, crash check (ArduSub failsafe.cpp).
 
 Each monitor latches when it triggers, reports one STATUSTEXT with the reason and returns the action for the
 autopilot to take; it clears (with a notice) when the condition goes away. Actions by parameter:
@@ -34,7 +34,7 @@ SEABED_CONTACT_S = 0.5
 
 @dataclass(frozen=True)
 class FailsafeEvent:
-    kind: str          # 'gcs', 'leak', 'depth', 'crash'
+    kind: str          # 'gcs', 'pilot', 'leak', 'depth', 'crash'
     action: str        # one of ACTION_*; 'clear' when the condition went away
     severity: int
     text: str          # STATUSTEXT, <= 50 chars

@@ -73,7 +73,6 @@ class NavDemand:
     hold_x: float = 0.0
     hold_y: float = 0.0
     hold_radius: float = 0.0
-    tracking: bool = False         # on a leg: course is ground-track, so crab compensation applies
     altitude: float = math.nan     # terrain-following legs: height above the seabed (NaN: use depth)
     target_x: float = math.nan
     target_y: float = math.nan
@@ -209,17 +208,17 @@ class MissionExecutor:
             if st.speed > 0.0:
                 self.speed_override = st.speed
                 self.say(MAV_SEVERITY_INFO, f"Speed set to {st.speed:.2f} m/s")
-            self._advance(x, y, z, reached=False)
+            self._advance(x, y, z)
             return
         if st.command == MAV_CMD_NAV_DELAY:
             if st.hold_s < 0.0:
                 self.say(MAV_SEVERITY_WARNING, f"Skipped cmd #{st.seq}: time-of-day delay")
-                self._advance(x, y, z, reached=False)
+                self._advance(x, y, z)
                 return
             self._start_hold(now, x, y, z, st.hold_s)
             return
         self.say(MAV_SEVERITY_WARNING, f"Skipped unsupported cmd {st.command} #{st.seq}")
-        self._advance(x, y, z, reached=False)
+        self._advance(x, y, z)
 
     def _transit(self, now: float, x: float, y: float, z: float, cfg) -> None:
         d = self.demand
@@ -231,7 +230,6 @@ class MissionExecutor:
         surge = self._cruise(cfg)
         frac = clamp(along / leg, 0.0, 1.0) if leg > 0.0 else 1.0
         d.holding = False
-        d.tracking = True
         d.course = chi if dist > radius else bearing
         d.surge = surge
         if st.terrain:
@@ -250,7 +248,7 @@ class MissionExecutor:
             if st.hold_s > 0.0:
                 self._start_hold(now, st.x, st.y, z_here, st.hold_s, radius=st.radius)
             else:
-                self._advance(st.x, st.y, z_here, reached=True)
+                self._advance(st.x, st.y, z_here)
 
     def _start_hold(self, now: float, x: float, y: float, z: float, seconds: float, radius: float = 0.0) -> None:
         self.phase = PHASE_HOLD
@@ -261,7 +259,7 @@ class MissionExecutor:
     def _hold(self, now: float, x: float, y: float, cfg) -> None:
         d = self.demand
         hx, hy, hz = self._hold_centre
-        d.holding, d.tracking = True, False
+        d.holding = True
         d.hold_x, d.hold_y = hx, hy
         d.depth, d.vz_ff = hz, 0.0
         last = self._last_nav
@@ -271,9 +269,9 @@ class MissionExecutor:
         d.target_bearing, d.wp_dist = los_to_point(x, y, hx, hy)
         d.xtrack = 0.0
         if self.phase == PHASE_HOLD and now >= self._hold_until:
-            self._advance(hx, hy, hz, reached=False)
+            self._advance(hx, hy, hz)
 
-    def _advance(self, x: float, y: float, z: float, *, reached: bool) -> None:
+    def _advance(self, x: float, y: float, z: float) -> None:
         self.current += 1
         self._leg = (x, y, z)
         self.phase = PHASE_IDLE
