@@ -232,14 +232,21 @@ MAVSDK_CLIENT = textwrap.dedent("""
         time.sleep(0.05)
     armed_after = telemetry.armed()
     items = mission.download_mission()
+    telemetry.set_rate_position(5.0)  # MAV_CMD_SET_MESSAGE_INTERVAL for GLOBAL_POSITION_INT; raises if refused
+    from mavsdk.plugins.mission_raw import MissionItem
+    lat7, lon7 = items[0].x, items[0].y
+    mission.upload_mission([MissionItem(k, 6, 16, int(k == 0), 1, 0.0, 2.0, 0.0, 0.0, lat7 + 1000 * k, lon7,
+                                        -3.0 - k, 0) for k in range(3)])
+    again = mission.download_mission()
     print(json.dumps({"lat": pos.latitude_deg, "lon": pos.longitude_deg, "rel_alt": pos.relative_altitude_m,
                       "yaw": att.yaw_deg, "armed_before": armed_before, "armed_after": armed_after,
-                      "items": [[i.seq, i.command, i.x, i.y, i.z] for i in items]}))
+                      "items": [[i.seq, i.command, i.x, i.y, i.z] for i in items],
+                      "uploaded": [[i.seq, i.x, i.z] for i in again]}))
     sys.stdout.flush()
 """)
 
 
-def test_mavsdk_telemetry_arm_and_mission_download(start_sitl):
+def test_mavsdk_telemetry_arm_mission_download_and_upload(start_sitl):
     port = start_sitl("--speed", "1")
     m = _connect(port)
     home = m.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=5)
@@ -256,6 +263,8 @@ def test_mavsdk_telemetry_arm_and_mission_download(start_sitl):
     assert result["armed_before"] is False and result["armed_after"] is True
     assert [it[:2] for it in result["items"]] == [[0, 16], [1, 16]]
     assert result["items"][0][2] == int((lat + 0.001) * 1e7) and result["items"][1][4] == pytest.approx(-4.0)
+    lat7 = result["items"][0][2]
+    assert result["uploaded"] == [[k, lat7 + 1000 * k, pytest.approx(-3.0 - k)] for k in range(3)]
 
 
 @pytest.mark.parametrize("args, expected", [
