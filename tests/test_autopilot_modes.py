@@ -161,3 +161,13 @@ def test_orbit_feed_forward_does_not_leak_into_the_next_mode():
         assert ap.set_mode(sim.time_s, mode).accepted
         fly(sim, 0.1)
         assert ap._ref_yaw_rate == 0.0, mode
+
+
+def test_setting_the_same_mode_again_keeps_the_guided_target():
+    from tests.test_autopilot_support import POSITION_MASK, send_local
+    sim = armed_in(make_sim(u=1.5, z=5.0), SubMode.GUIDED)
+    ap = sim.autopilot
+    assert send_local(sim, POSITION_MASK, x=80.0, y=0.0, z=5.0).accepted
+    r = ap.set_mode(sim.time_s, SubMode.GUIDED)                # e.g. a ground station repeating "mode guided"
+    assert r.accepted and ap.guided is not None and ap.guided.x == 80.0
+    assert not ap.change_speed(sim.time_s, "fast", 1.0).accepted

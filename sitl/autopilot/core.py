@@ -224,6 +224,8 @@ class Autopilot:
         if m in (SubMode.GUIDED, SubMode.AUTO, SubMode.POSHOLD, SubMode.ALT_HOLD, SubMode.SURFACE) \
                 and self._sensors is None:
             return CommandResult.denied("no navigation data yet", MAV_RESULT_TEMPORARILY_REJECTED)
+        if m == self.mode:                 # ArduSub Sub::set_mode: the same mode is accepted, not re-entered
+            return CommandResult.ok("already in " + m.name)
         self._enter_mode(m, now)
         return CommandResult.ok()
 
@@ -231,7 +233,10 @@ class Autopilot:
         """MAV_CMD_DO_CHANGE_SPEED as ArduSub handles it: ground/air speed types only, speed > 0 (m/s)."""
         if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0.0):
             return CommandResult.denied("speed must be > 0")
-        if int(speed_type) not in (0, 1):
+        ints = _integers(speed_type=speed_type)
+        if isinstance(ints, CommandResult):
+            return ints
+        if ints[0] not in (0, 1):
             return CommandResult.denied("only airspeed/groundspeed types are supported")
         self.speed_override = min(float(speed), self._max_speed())
         self.mission_exec.speed_override = self.speed_override
