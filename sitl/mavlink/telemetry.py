@@ -99,6 +99,7 @@ class TelemetryBuilder:
             "MISSION_CURRENT": self.mission_current, "NAV_CONTROLLER_OUTPUT": self.nav_controller_output,
             "POSITION_TARGET_LOCAL_NED": self.position_target_local_ned,
             "AUTOPILOT_VERSION": self.autopilot_version, "HOME_POSITION": self.home_position,
+            "EXTENDED_SYS_STATE": self.extended_sys_state,
         }
 
     @property
@@ -235,6 +236,12 @@ class TelemetryBuilder:
         sw = (major << 24) | (minor << 16) | (patch << 8) | mavlink2.FIRMWARE_VERSION_TYPE_DEV
         return mavlink2.MAVLink_autopilot_version_message(
             CAPABILITIES, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x56454E54_0000 + self.sysid)
+
+    @staticmethod
+    def extended_sys_state():
+        """As ArduSub sends it: no VTOL, landed state undefined (a submarine neither lands nor takes off)."""
+        return mavlink2.MAVLink_extended_sys_state_message(mavlink2.MAV_VTOL_STATE_UNDEFINED,
+                                                           mavlink2.MAV_LANDED_STATE_UNDEFINED)
 
     def home_position(self):
         lat, lon, alt = self.sim.home
