@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pytest
 
 from protocols.ardusub import SubMode
 from sitl.autopilot import SUPPORTED_MODES, STERN_NOSE_UP_SIGN
@@ -126,13 +125,15 @@ def test_poshold_stays_near_where_it_was_engaged():
     assert np.abs(rows[:, 3] - 6.0).max() < 0.3
 
 
-@pytest.mark.parametrize("mode", [SubMode.GUIDED, SubMode.AUTO])
-def test_failsafe_status_is_critical(mode):
+def test_a_failsafe_makes_the_system_status_critical_until_it_clears():
     sim = make_sim()
     ap = sim.autopilot
     sim.plant.faults.leak = True
     sim.step(2)                                                    # sensed, then checked by update()
     assert ap.system_status == MAV_STATE_CRITICAL and ap.status().failsafe.leak
+    sim.plant.faults.leak = False
+    sim.step(2)
+    assert ap.system_status == MAV_STATE_STANDBY and not ap.status().failsafe.leak
 
 
 def test_invalid_sensor_readings_make_the_outputs_neutral_not_nan():
