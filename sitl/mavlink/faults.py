@@ -108,14 +108,15 @@ class LinkFaults:
         self._count = 0
         self._last_release = 0.0
 
-    def _push(self, t_release: float, packet: bytes) -> None:
+    def _push(self, t_release: float, packet: bytes, tag) -> None:
         if self.keep_order:
             t_release = max(t_release, self._last_release)
             self._last_release = t_release
-        heapq.heappush(self._queue, (t_release, self._count, packet))
+        heapq.heappush(self._queue, (t_release, self._count, packet, tag))
         self._count += 1
 
-    def submit(self, now: float, packet: bytes) -> None:
+    def submit(self, now: float, packet: bytes, tag=None) -> None:
+        """Queue ``packet`` (with an optional ``tag`` carried along, e.g. its decoded message)."""
         cfg = self.config
         if cfg.outages and cfg.in_outage(now):
             self.stats.outage_dropped += 1
@@ -133,15 +134,19 @@ class LinkFaults:
             self.stats.corrupted += 1
         delay_s = max(0.0, cfg.delay_ms + (2.0 * u_jitter - 1.0) * cfg.jitter_ms) / 1000.0
         self.stats.passed += 1
-        self._push(now + delay_s, packet)
+        self._push(now + delay_s, packet, tag)
         if u_dup * 100.0 < cfg.dup_pct:
             self.stats.duplicated += 1
-            self._push(now + delay_s + DUPLICATE_GAP_S, packet)
+            self._push(now + delay_s + DUPLICATE_GAP_S, packet, tag)
 
     def release(self, now: float) -> list[bytes]:
+        return [packet for packet, _ in self.release_tagged(now)]
+
+    def release_tagged(self, now: float) -> list[tuple[bytes, object]]:
         out = []
         while self._queue and self._queue[0][0] <= now:
-            out.append(heapq.heappop(self._queue)[2])
+            _, _, packet, tag = heapq.heappop(self._queue)
+            out.append((packet, tag))
         return out
 
     @property

@@ -109,20 +109,27 @@ class Link:
 
     # --- receive -------------------------------------------------------------------------------------
     def receive_bytes(self, data: bytes, now: float) -> list:
-        """Bytes from the wire -> decoded messages due now (after inbound faults). Never raises."""
+        """Bytes from the wire -> decoded messages due now (after inbound faults). Never raises.
+
+        Inbound faults act per MAVLink frame, as on the way out: each good frame is lost, delayed,
+        duplicated or corrupted on its own (a corrupted frame is then rejected, as its CRC would be)."""
         self.stats.bytes_in += len(data)
+        msgs = self._parse(data)
         if self._rx_faults is None:
-            return self._parse(data)
-        # inbound faults act on the byte chunks as they arrived (a datagram, or a TCP read)
-        self._rx_faults.submit(now, bytes(data))
+            return msgs
+        for msg in msgs:
+            self._rx_faults.submit(now, bytes(msg.get_msgbuf()), msg)
         return self.poll_delayed_rx(now)
 
     def poll_delayed_rx(self, now: float) -> list:
         if self._rx_faults is None:
             return []
         out = []
-        for chunk in self._rx_faults.release(now):
-            out.extend(self._parse(chunk))
+        for frame, msg in self._rx_faults.release_tagged(now):
+            if frame != bytes(msg.get_msgbuf()):
+                self._count_bad("corrupted frame (CRC)")
+                continue
+            out.append(msg)
         return out
 
     def _parse(self, data: bytes) -> list:
