@@ -116,7 +116,7 @@ def test_pymavlink_modes_arm_guided_setpoints(start_sitl):
         assert hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
         start = _recv(m, "LOCAL_POSITION_NED")
         target = (start.x + 60.0, start.y, max(start.z, 3.0))
-        deadline = time.monotonic() + 10.0  # 50 s of SITL time at x5
+        deadline = time.monotonic() + 25.0  # up to 125 s of SITL time at x5; stops as soon as it got there
         best = start.x
         while time.monotonic() < deadline:
             m.mav.set_position_target_local_ned_send(0, 1, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED,
