@@ -172,7 +172,7 @@ def bench_tracking(scenario: str = SCENARIO, speed: float = 1.0, radius: float =
 
 
 def bench_autopilot(steps: int = 30_000, repeats: int = 3) -> dict:
-    r = {"steps": steps, "dt_s": 0.02}
+    r = {"steps": steps, "dt_s": 0.02, "loadavg_1min": os.getloadavg()[0]}
     for case in ("idle", "auto", "guided"):
         r[f"{case}_per_s"] = max(_rate(case, steps) for _ in range(repeats))
     r["physics_per_s"] = max(_physics_rate(steps) for _ in range(repeats))
@@ -192,8 +192,8 @@ def markdown(r: dict) -> str:
         "",
         f"Scenario `{SCENARIO}` (current 0.15 m/s, vent plume, turbulence, sensor noise), dt = {r['dt_s']} s, "
         f"{r['steps']:,} timed steps after a warm-up, best of 3.",
-        f"Machine: {platform.machine()}, Python {platform.python_version()}, {os.cpu_count()} cores (shared with "
-        "other work).",
+        f"Machine: {platform.machine()}, Python {platform.python_version()}, {os.cpu_count()} cores shared with "
+        f"other work (1-min load average {r['loadavg_1min']:.2f} at the start: rates scale with it).",
         "",
         "| case | steps/s | real-time factor |",
         "| --- | --- | --- |",
