@@ -231,3 +231,21 @@ def test_malformed_fields_are_rejected_not_raised():
     assert not r.accepted and "thrust" in r.reason
     assert not ap.set_mission(["not an item"]).accepted
     assert not ap.set_mission_current("two").accepted
+
+
+def test_body_frames_rotate_velocity_and_body_offset_makes_yaw_relative():
+    from sitl.autopilot.guided import decode_local
+    from sitl.autopilot.types import MAV_FRAME_BODY_OFFSET_NED
+    psi = math.radians(90.0)                                        # vehicle heading east
+    t = decode_local(0.0, type_mask=VELOCITY_MASK, frame=MAV_FRAME_BODY_NED, x=0, y=0, z=0, vx=1.0, vy=0.0, vz=0.2,
+                     yaw=0.0, yaw_rate=0.0, pos_x=5.0, pos_y=5.0, pos_z=3.0, psi=psi)
+    assert t.kind == "velocity" and abs(t.vx) < 1e-12 and t.vy == pytest.approx(1.0) and t.vz == 0.2
+    t = decode_local(0.0, type_mask=VELOCITY_MASK, frame=MAV_FRAME_LOCAL_OFFSET_NED, x=0, y=0, z=0, vx=1.0,
+                     vy=0.0, vz=0.0, yaw=0.0, yaw_rate=0.0, pos_x=5.0, pos_y=5.0, pos_z=3.0, psi=psi)
+    assert t.vx == 1.0 and t.vy == 0.0                              # offset frames do not rotate velocity
+    t = decode_local(0.0, type_mask=DEPTH_MASK, frame=MAV_FRAME_BODY_OFFSET_NED, x=0, y=0, z=1.0, vx=0, vy=0,
+                     vz=0, yaw=math.radians(30.0), yaw_rate=0.0, pos_x=5.0, pos_y=5.0, pos_z=3.0, psi=psi)
+    assert t.kind == "depth" and t.z == 4.0 and math.degrees(t.yaw) == pytest.approx(120.0)
+    t = decode_local(0.0, type_mask=DEPTH_MASK, frame=1, x=0, y=0, z=1.0, vx=0, vy=0, vz=0,
+                     yaw=math.radians(30.0), yaw_rate=0.0, pos_x=5.0, pos_y=5.0, pos_z=3.0, psi=psi)
+    assert t.z == 1.0 and math.degrees(t.yaw) == pytest.approx(30.0)  # LOCAL_NED: absolute
