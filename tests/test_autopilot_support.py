@@ -33,8 +33,8 @@ def make_scenario(*, x=0.0, y=0.0, z=10.0, u=1.5, yaw_deg=0.0, current=(0.0, 0.0
     env = Environment(current=Current(current[0], current[1]), seabed=seabed)
     eta0 = np.array([x, y, z, 0.0, 0.0, math.radians(yaw_deg)])
     nu0 = np.array([u, 0.0, 0.0, 0.0, 0.0, 0.0])
-    return Scenario("test", "autopilot test", "<test>", "remus100", seed, 0.02, env, eta0, nu0,
-                    sensors or SensorConfig())
+    return Scenario(name="test", description="autopilot test", source="<test>", vehicle="remus100", seed=seed,
+                    dt=0.02, environment=env, eta0=eta0, nu0=nu0, sensor_config=sensors or SensorConfig())
 
 
 def make_sim(params: dict | None = None, **kw) -> Simulator:
