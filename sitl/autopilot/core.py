@@ -129,8 +129,6 @@ class Autopilot:
         self._sideslip = 0.0
         self.guided: GuidedTarget | None = None
         self._guided_reached = False
-        self.target_timeout = False
-        self._surfaced = False
         self._sensors_bad = False
         self._dt = 0.0
         self.speed_override = 0.0
@@ -435,15 +433,22 @@ class Autopilot:
         self._lateral, self._vertical, self._thrust = L_RUDDER, V_STERN, T_RPM
         self._direct_rudder = self._direct_stern = self._direct_rpm = 0.0
         self._ref_heading = self._ref_depth = self._ref_pitch = self._ref_vz = self._ref_surge = 0.0
-        self._ref_yaw_rate = 0.0                  # heading-rate feed-forward (orbits, yaw_rate targets), rad/s
+        self._hold = (0.0, 0.0, 0.0, 0.0)         # x, y, depth, radius (0 = LOIT_RADIUS)
+        self._target_bearing = self._wp_dist = self._xtrack = 0.0
+        self._clear_mode_state()
+
+    def _clear_mode_state(self) -> None:
+        """What one mode leaves behind that the next must not inherit."""
+        self.guided = None
+        self.target_timeout = False
+        self._surfaced = False
         self._auto_holding = False
+        self._position_target: PositionTarget | None = None
+        self._min_depth_ref = 0.0
+        self._ref_yaw_rate = 0.0                  # heading-rate feed-forward (orbits, yaw_rate targets), rad/s
         self._hold_altitude = math.nan
         self._seabed_est: float | None = None
         self._terrain_lost = False
-        self._min_depth_ref = 0.0
-        self._hold = (0.0, 0.0, 0.0, 0.0)         # x, y, depth, radius (0 = LOIT_RADIUS)
-        self._target_bearing = self._wp_dist = self._xtrack = 0.0
-        self._position_target: PositionTarget | None = None
 
     def _reset_loops(self) -> None:
         self.heading_loop.reset()
@@ -455,14 +460,7 @@ class Autopilot:
         changed = mode != self.mode
         self.mode = mode
         s = self._sensors
-        self.guided = None
-        self.target_timeout = False
-        self._surfaced = False
-        self._auto_holding = False
-        self._position_target = None
-        self._min_depth_ref = 0.0
-        self._ref_yaw_rate = 0.0
-        self._seabed_est, self._terrain_lost = None, False
+        self._clear_mode_state()
         if s is not None:
             self._ref_heading = wrap_2pi(s.yaw_rad)
             self._ref_depth = s.depth_m
