@@ -134,14 +134,18 @@ def test_pymavlink_modes_arm_guided_setpoints(start_sitl):
         m.close()
 
 
-def test_two_clients_tcp_listener_and_udp_out_with_instance_offset(start_sitl):
+def test_two_instances_two_clients_on_tcp_and_udp_out(start_sitl):
     base, udp_port = free_port(), free_port(socket.SOCK_DGRAM) - 10
     udp = mavutil.mavlink_connection(f"udpin:127.0.0.1:{udp_port + 10}", source_system=254)
     try:
         port = start_sitl("--sysid", "7", "--instance", "1", "--out", f"udp:127.0.0.1:{udp_port}", "--speed", "2",
                           port=base, offset=10)
+        first = start_sitl("--sysid", "7", "--speed", "2", port=base)  # instance 0 beside it, same base
         a, b = _connect(port, sysid=250), _connect(port, sysid=251)
         assert a.target_system == 8 and b.target_system == 8  # sysid 7 + instance 1
+        c = _connect(first, sysid=252)
+        assert c.target_system == 7
+        c.close()
         hb = udp.wait_heartbeat(timeout=10)
         assert hb is not None and udp.target_system == 8
         # both TCP clients get their own answers
