@@ -328,6 +328,18 @@ def test_params_file_persists_across_restarts_and_bad_files_are_one_line(tmp_pat
     assert str(err.value).startswith(f"{path}:2") and "\n" not in str(err.value)
 
 
+def test_manual_control_drives_the_propeller_in_manual(server):
+    c = Client(server)
+    c.heartbeat()
+    c.command(400, 1)
+    assert int(server.autopilot.mode) == 19 and server.autopilot.armed  # ArduSub boots in MANUAL
+    for _ in range(100):  # 2 s of full-ahead stick
+        c.send(mavlink2.MAVLink_manual_control_message(1, 1000, 0, 500, 0, 0))
+        c.step()
+    servo = c.drain("SERVO_OUTPUT_RAW")[-1]
+    assert servo.servo3_raw > 1600 and server.sim.plant.actuators[2] > 100.0
+
+
 def test_messages_for_another_system_are_ignored(server):
     c = Client(server)
     c.send(mavlink2.MAVLink_command_long_message(42, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
