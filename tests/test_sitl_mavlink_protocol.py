@@ -394,3 +394,10 @@ def test_statustext_chunking_follows_the_mavlink_rule():
     chunks = statustext_messages(4, "x" * 100, 9)
     assert [(m.id, m.chunk_seq, len(m.text)) for m in chunks] == [(9, 0, 50), (9, 1, 50), (9, 2, 0)]
     assert len(statustext_messages(4, "y" * 1000, 1)) == 4  # capped
+
+
+def test_a_message_that_cannot_be_packed_is_logged_not_raised():
+    link, sent = _link()
+    link.send(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 2**40, 0, 3), 0.0)  # custom_mode beyond uint32
+    link.send(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 0.0)
+    assert link.stats.pack_errors == 1 and len(sent) == 1

@@ -9,6 +9,7 @@ next start-of-frame byte.
 from __future__ import annotations
 
 import logging
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -54,6 +55,7 @@ class LinkStats:
     bytes_in: int = 0
     bytes_out: int = 0
     dropped_tx_bytes: int = 0
+    pack_errors: int = 0
 
 
 class _Sink:
@@ -213,7 +215,14 @@ class Link:
         """Pack ``msg`` for this peer (own sequence numbers and signature) and put it on the wire."""
         if self.closed:
             return
-        self.mav.send(msg)
+        try:
+            self.mav.send(msg)
+        except (struct.error, TypeError, ValueError, OverflowError) as exc:  # a field out of its wire range
+            self._sink.frames = []
+            self.stats.pack_errors += 1
+            if self.stats.pack_errors % BAD_DATA_LOG_EVERY == 1:
+                log.error("%s: could not pack %s: %s", self.name, msg.get_type(), exc)
+            return
         frames, self._sink.frames = self._sink.frames, []
         for frame in frames:
             self.stats.sent += 1
