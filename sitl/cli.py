@@ -28,6 +28,7 @@ log = logging.getLogger(__name__)
 
 DEFAULT_LISTEN = "tcp:127.0.0.1:5760"
 EXIT_USAGE = 2
+EXIT_INTERNAL = 1
 
 # CLI flag -> parameter it sets (the ParameterStore is the one source of truth for link faults)
 FAULT_FLAGS = (("link_loss", "SIM_LINK_LOSS"), ("link_delay_ms", "SIM_LINK_DELAY"),
@@ -98,6 +99,10 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     try:
         server.run(args.duration)
+    except Exception as exc:  # not a user mistake: keep the traceback in the log, exit 1
+        log.exception("the simulation failed")
+        print(f"ventnav-sitl: internal error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EXIT_INTERNAL
     finally:
         server.close()
         if record is not None:

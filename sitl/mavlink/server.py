@@ -421,7 +421,11 @@ class SitlServer:
         """One physics step, then everything due at its end (statustext, mission progress, streams)."""
         if self._replay:
             self._apply_replay()
-        self.sim.step(1)
+        try:
+            self.sim.step(1)
+        except Exception as exc:  # an internal fault of the simulation: tell the ground stations, then stop
+            self.statustext(mavlink2.MAV_SEVERITY_CRITICAL, f"SITL stopped: {type(exc).__name__} in physics")
+            raise
         self.steps += 1
         self.emit()
 
