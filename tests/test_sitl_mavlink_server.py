@@ -340,6 +340,22 @@ def test_manual_control_drives_the_propeller_in_manual(server):
     assert servo.servo3_raw > 1600 and server.sim.plant.actuators[2] > 100.0
 
 
+def test_gcs_heartbeats_keep_the_failsafe_quiet_and_their_loss_is_reported(server):
+    c = Client(server)
+    c.heartbeat()
+    c.command(400, 1)
+    for k in range(500):  # 10 s with a GCS heartbeat every second: no failsafe
+        if k % 50 == 0:
+            c.heartbeat()
+        c.step()
+    assert server.autopilot.armed
+    c.drain()
+    c.step(400)  # 8 s of silence: ArduSub's FS_GCS_TIMEOUT is 5 s
+    texts = [t.text for t in c.drain("STATUSTEXT")]
+    assert any("Failsafe" in t or "failsafe" in t for t in texts), texts
+    assert c.drain("HEARTBEAT")[-1].system_status in (mavlink2.MAV_STATE_CRITICAL, mavlink2.MAV_STATE_STANDBY)
+
+
 def test_messages_for_another_system_are_ignored(server):
     c = Client(server)
     c.send(mavlink2.MAVLink_command_long_message(42, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
