@@ -270,6 +270,40 @@ def test_tcp_out_endpoint_connects_to_a_server():
         listener.close()
 
 
+def test_a_tcp_client_that_stops_reading_costs_frames_not_the_vehicle(monkeypatch):
+    import socket as so
+
+    import sitl.mavlink.endpoint as endpoint
+    from tests.conftest import free_port
+
+    monkeypatch.setattr(endpoint, "TCP_TX_BUFFER_LIMIT", 8192)
+    port = free_port()
+    srv = make_server(listen=[EndpointSpec("tcpin", "127.0.0.1", port)])
+    client = so.socket()
+    try:
+        srv.open()
+        client.setsockopt(so.SOL_SOCKET, so.SO_RCVBUF, 4096)
+        client.connect(("127.0.0.1", port))
+        deadline = time.monotonic() + 5
+        while not srv.links and time.monotonic() < deadline:
+            srv.poll(0.01)
+        srv.transports[0].peers[0].sock.setsockopt(so.SOL_SOCKET, so.SO_SNDBUF, 4096)
+        for name in ("SR0_EXTRA1", "SR0_EXTRA2", "SR0_POSITION"):
+            srv.sim.params.set(name, 50)
+        for _ in range(1500):  # 30 s of SITL time, never read by the client
+            srv.step_once()
+            srv.poll(0)
+        link = srv.links[0]
+        assert link.stats.dropped_tx_bytes > 0 and srv.now == pytest.approx(30.0)
+        client.settimeout(2)
+        dec = mavlink2.MAVLink(None)
+        msgs = dec.parse_buffer(client.recv(65536)) or []
+        assert msgs and all(m.get_type() != "BAD_DATA" for m in msgs)  # whole frames were dropped, not halves
+    finally:
+        client.close()
+        srv.close()
+
+
 def test_udpin_endpoint_gives_each_peer_its_own_link():
     import socket as so
 
