@@ -216,6 +216,9 @@ def markdown(r: dict) -> str:
         f"| GUIDED with setpoints | {mg['heap_short_kib']:.1f} KiB / {mg['rss_short_kib']} KiB | "
         f"{mg['heap_long_kib']:.1f} KiB / {mg['rss_long_kib']} KiB |",
         "",
+        "The few KiB the AUTO heap gains are the 'Reached command #n' STATUSTEXTs nobody drains in this "
+        "benchmark; the queue is bounded at 64 entries (the MAVLink layer drains it every step).",
+        "",
     ] + tracking_markdown(r["tracking"]))
 
 
