@@ -15,6 +15,12 @@ Reference implementation followed term by term: T. I. Fossen, PythonVehicleSimul
 - hull lift/drag is also defined for flow from astern (angle of attack a measured from the hull line),
   and the lift coefficient is CL_alpha sin(a) cos(a): Fossen's CL_alpha a to first order, but zero for
   broadside flow (a = 90 deg), where a symmetric hull has no lift and cross-flow drag takes over;
+- the hull lift/drag dynamic pressure is 1/2 rho U_r U_xz (U_xz = speed in the x-z plane) where Fossen's
+  is 1/2 rho U_r^2: the same in straight flight (v = 0), but with sideslip Fossen's axial drag
+  -sign(u) 1/2 rho S CD_0 U_r^2 jumps by twice its size as u changes sign (a vehicle starting into a
+  cross current), which breaks the integrator's convergence; -u U_r is continuous;
+- the mass is Allen et al.'s 31.9 kg (the vehicle file); Fossen's script uses the spheroid mass
+  4/3 pi rho a b^2 = 31.03 kg (inertias scale with it), which makes a full-rudder turn ~1 % tighter;
 - the cross-flow strip integral is evaluated exactly (Fossen sums 21 strips) and, the hull being
   axisymmetric, acts in the vertical plane (heave, pitch) as well as the horizontal one;
 - buoyancy fades with the submerged fraction when the hull breaks the surface;
@@ -476,7 +482,7 @@ def equations_of_motion(s, delta_r, delta_s, n_rpm, vn, ve, vd, W, c):
         U_xz = math.sqrt(U_xz2)
         CL = CL_alpha * w * abs(u) / U_xz2          # CL_alpha sin(a) cos(a), a = atan2(w, |u|)
         CD = CD_0 + CL * CL * k_induced
-        qd = q_hull * U_r2
+        qd = q_hull * U_r * U_xz                    # continuous as u changes sign (module docstring)
         F_drag = qd * CD
         F_lift = qd * CL
         X_hull = (-u * F_drag + (w if u >= 0.0 else -w) * F_lift) / U_xz

@@ -104,7 +104,8 @@ def _reference_derivative(model: VehicleModel, state, delta_r, delta_s, n_rpm, w
     alpha = math.atan2(w, u)                                                          # forward flow here
     CL = model.CL_alpha * math.sin(alpha) * math.cos(alpha)
     CD = model.CD_0 + CL ** 2 / (math.pi * P.oswald_efficiency * P.diameter_m ** 2 / model.S)
-    F_d, F_l = 0.5 * rho * U_r ** 2 * model.S * CD, 0.5 * rho * U_r ** 2 * model.S * CL
+    U_xz = math.hypot(u, w)
+    F_d, F_l = 0.5 * rho * U_r * U_xz * model.S * CD, 0.5 * rho * U_r * U_xz * model.S * CL
     tau_ld = np.array([-math.cos(alpha) * F_d + math.sin(alpha) * F_l, 0,
                        -math.sin(alpha) * F_d - math.cos(alpha) * F_l, 0, 0, 0])
     xs = (np.arange(4000) + 0.5) / 4000 * P.length_m - P.length_m / 2                 # fine strips
@@ -343,6 +344,22 @@ def test_halving_the_step_changes_a_60_s_run_by_less_than_a_centimetre(remus):
     assert coarse.t == pytest.approx(60.0) and fine.t == pytest.approx(60.0)
     assert np.linalg.norm(coarse.eta[:3] - fine.eta[:3]) < 0.01
     assert np.ptp([coarse.eta[0], 0.0]) > 10.0                    # it did move
+
+
+def test_rk4_converges_at_fourth_order_and_through_a_flow_reversal(remus):
+    """Halving the step divides the error by ~16 (RK4, the actuators' exact lag seen by every stage); a vehicle
+    starting into a cross current (its axial flow reverses) still converges (drag continuous in u)."""
+    command = ActuatorCommand(rudder_rad=0.1, stern_rad=-0.05, rpm=1200.0)
+
+    def final(dt, current, seconds):
+        plant = Plant(remus, deep_water(current), dt=dt, eta0=at_depth())
+        plant.run(command, seconds)
+        return np.concatenate([plant.eta, plant.nu])
+    coarse, mid, fine = (final(dt, Current(0.15, 180.0), 4.0) for dt in (0.04, 0.02, 0.01))
+    ratio = np.linalg.norm(coarse - mid) / np.linalg.norm(mid - fine)
+    assert 12.0 < ratio < 20.0                                       # 2^4 = 16
+    mid, fine = (final(dt, Current(0.15, 60.0), 20.0) for dt in (0.02, 0.01))
+    assert np.linalg.norm(mid[:3] - fine[:3]) < 5e-6
 
 
 def test_actuators_saturate_and_lag(remus):
