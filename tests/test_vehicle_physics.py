@@ -266,12 +266,19 @@ def test_mirrored_rudder_gives_mirrored_turn(remus):
 
 def test_no_thrust_in_uniform_current_relative_velocity_decays_and_vehicle_drifts(remus):
     current = Current(0.3, 45.0)
+    water = np.array([0.3 * math.cos(math.pi / 4), 0.3 * math.sin(math.pi / 4), 0.0])
     plant = Plant(remus, deep_water(current), eta0=at_depth(yaw=math.radians(100.0)))
-    assert np.linalg.norm(plant.nu_r[:3]) == pytest.approx(0.3)  # starts still over ground
+    assert np.allclose(plant.nu, 0.0)                              # starts still over ground,
+    R0 = rotation_body_to_ned(*plant.eta[3:])
+    assert np.allclose(R0 @ plant.nu_r[:3], -water)               # so the water streams past it
     plant.run(ActuatorCommand(), 150.0)
     assert np.linalg.norm(plant.nu_r) < 0.003
     ground_ned = rotation_body_to_ned(*plant.eta[3:]) @ plant.nu[:3]
-    assert np.allclose(ground_ned, [0.3 * math.cos(math.pi / 4), 0.3 * math.sin(math.pi / 4), 0.0], atol=0.003)
+    assert np.allclose(ground_ned, water, atol=0.003)
+    # and its position is carried along: 30 s later it is 30 s of current further on
+    start = plant.eta[:3]
+    plant.run(ActuatorCommand(), 30.0)
+    assert np.allclose(plant.eta[:3] - start, 30.0 * water, atol=0.05)
 
 
 def test_no_thrust_mechanical_energy_relative_to_water_decays(remus):
@@ -293,6 +300,58 @@ def test_no_thrust_mechanical_energy_relative_to_water_decays(remus):
     assert plant.kinetic_energy_relative_j() < 0.01 * ke0
 
 
+def _power(model: VehicleModel, state) -> float:
+    """d/dt (1/2 nu_r^T M nu_r + W z_g (1 - cos(phi) cos(theta))) in still water, fins centred, screw stopped
+    (W = B, CG below the CB on the z axis; cos(phi) cos(theta) = R22 = 1 - 2 (e1^2 + e2^2))."""
+    d = model.derivative(state, 0.0, 0.0, 0.0)
+    nu_r, e1, e2 = state[7:13], state[4], state[5]
+    kinetic = float(nu_r @ model.M @ d[7:13])
+    potential = model.params.weight_n * model.params.cg_m[2] * 4.0 * (e1 * d[4] + e2 * d[5])
+    return kinetic + potential
+
+
+def _random_states(rng, count: int):
+    """Attitudes in the flight envelope, velocities from 1 mm/s to 2 m/s (and rates) in every direction."""
+    for _ in range(count):
+        phi, theta, psi = rng.uniform([-1.0, -1.2, -3.1], [1.0, 1.2, 3.1])
+        scale = 10.0 ** rng.uniform(-3.0, 0.3)
+        nu_r = rng.normal(0.0, 1.0, 6) * scale * np.array([1.0, 0.5, 0.5, 0.3, 0.3, 0.3])
+        yield np.array([0.0, 0.0, 30.0, *euler_to_quaternion(phi, theta, psi), *nu_r])
+
+
+def test_coriolis_and_restoring_terms_conserve_energy(remus):
+    """With every dissipative term switched off, C_RB(nu_r) and C_A(nu_r) (with or without the Munk terms)
+    are skew-symmetric and g(eta) is a potential force: the mechanical energy's rate is exactly zero."""
+    for munk in (False, True):
+        ideal = with_changes(remus, munk_moments=munk, axial_drag_coefficient=0.0, oswald_efficiency=1e30,
+                             cross_flow_strips=False, surge_time_constant_s=1e30, sway_time_constant_s=1e30,
+                             heave_time_constant_s=1e30, yaw_time_constant_s=1e30, roll_damping_ratio=0.0,
+                             pitch_damping_ratio=0.0)
+        model = VehicleModel(ideal)
+        for state in _random_states(np.random.default_rng(21), 300):
+            energy = 0.5 * float(state[7:] @ model.M @ state[7:])
+            assert abs(_power(model, state)) < 1e-9 * (1.0 + energy)
+        if munk:                       # the Munk moments make the undamped hull tumble; the rate check suffices
+            continue
+        plant = Plant(ideal, deep_water(), eta0=[0, 0, 30.0, 0.3, -0.2, 1.0], nu0=[1.5, 0.3, -0.2, 0.2, 0.1, 0.3])
+
+        def energy_now():
+            return plant.kinetic_energy_relative_j() + ideal.weight_n * ideal.cg_m[2] * (
+                1 - math.cos(plant.eta[3]) * math.cos(plant.eta[4]))
+        e0 = energy_now()
+        plant.run(ActuatorCommand(), 30.0)
+        assert energy_now() == pytest.approx(e0, rel=1e-5)             # RK4 at 0.02 s keeps it too
+
+
+def test_damping_never_adds_energy(remus):
+    """Linear damping, cross-flow drag and hull lift/drag dissipate in every state, at any speed."""
+    model = VehicleModel(remus)
+    for state in _random_states(np.random.default_rng(22), 2000):
+        assert _power(model, state) <= 1e-12
+    moving = np.array([0.0, 0.0, 30.0, *euler_to_quaternion(0.1, 0.2, 0.3), 0.01, 0.0, 0.0, 0.0, 0.0, 0.002])
+    assert _power(model, moving) < 0.0
+
+
 def test_plume_lifts_vehicle_near_its_axis_not_far_from_it(remus):
     plume = VentPlume(0.0, 0.0, vent_depth_m=30.0, speed_m_s=0.18, reference_height_m=2.0, tilt_deg=2.5)
     on_axis = Plant(remus, deep_water(plume=plume), eta0=[2.0 * math.tan(math.radians(2.5)), 0, 28.0, 0, 0, 0])
@@ -306,6 +365,12 @@ def test_plume_lifts_vehicle_near_its_axis_not_far_from_it(remus):
     assert w_ground == pytest.approx(plume.velocity(x, y, z)[2], abs=0.01)
     assert w_ground < -0.1
     assert abs(far.eta[2] - 28.0) < 0.01 and abs(far.nu[2]) < 1e-3
+    # the edge of the felt region is the plume radius b = 6/5 alpha H (a few dm here), not metres out
+    b = plume.radius_m(2.0)
+    assert 0.3 < b < 0.6
+    beside = Plant(remus, deep_water(plume=plume), eta0=[2.0 * math.tan(math.radians(2.5)), 4.0 * b, 28.0, 0, 0, 0])
+    beside.run(ActuatorCommand(), 20.0)
+    assert 28.0 - beside.eta[2] < 0.05 * (28.0 - on_axis.eta[2])
 
 
 def test_crossing_a_narrow_plume_at_speed_is_a_gradual_push_not_a_lift(remus):
