@@ -13,13 +13,16 @@ CSV format
 - Lines whose first non-blank character is ``#`` are comments; blank lines are skipped anywhere (so trailing
   blank lines are fine). A leading UTF-8 byte-order mark is ignored. Line numbers in errors count every
   physical line of the file, 1-based.
-- ``t`` must strictly increase (a repeated ``t`` is reported as a duplicate).
+- ``t`` must strictly increase (a repeated ``t`` is reported as a duplicate), by at least ``MIN_TIME_STEP_S``
+  (1 us) between rows: closer way-points are a planner's mistake and would overflow the spline's coefficients.
 - At least ``MIN_ROUTE_POINTS`` (4) rows and at most ``MAX_ROUTE_ROWS`` (100,000); the text may not exceed
   ``MAX_ROUTE_BYTES``.
 - ``z`` must lie in [``MIN_DEPTH_M``, ``MAX_DEPTH_M``] and ``|x|``, ``|y|`` within ``MAX_HORIZONTAL_M`` (a local
   NED frame further than that from its origin is meaningless).
 - ``yaw`` may be given wrapped (e.g. 350 then 10) or already unwrapped: a jump of more than 180 deg between
-  consecutive rows is taken as a wrap and removed, so ``Route.yaw_deg`` is always unwrapped.
+  consecutive rows is taken as a wrap and removed, so ``Route.yaw_deg`` is always unwrapped. ``|yaw|`` may not
+  exceed ``MAX_ABS_YAW_DEG`` (beyond it a float no longer holds the heading to a useful precision).
+- A value that is not a number is quoted in the error, cut to ``SHOWN_FIELD_CHARS`` characters.
 
 Every broken rule raises `protocols.errors.InputError` naming source, line, field and rule.
 """
@@ -43,6 +46,9 @@ MIN_DEPTH_M = 0.0                     # at the surface
 MAX_DEPTH_M = 11_000.0                # deepest ocean
 MAX_HORIZONTAL_M = 1_000_000.0        # 1000 km from the local origin
 YAW_WRAP_DEG = 180.0                  # a larger step between rows is a wrap
+MAX_ABS_YAW_DEG = 1_000_000.0         # ~2800 turns; float64 still resolves 1e-10 deg there
+MIN_TIME_STEP_S = 1e-6                # closer rows make not-a-knot coefficients ~ dx / dt^3 overflow
+SHOWN_FIELD_CHARS = 40                # a bad value is quoted in the error up to this length
 COMMENT = "#"
 BUILTIN_ROUTE_NAMES = ("builtin", "builtin:hydrothermal")   # names of the shipped route wherever a path goes
 BOM = "\ufeff"
@@ -204,11 +210,15 @@ def _parse_row(line: str, source: str, lineno: int) -> list[float]:
                 raise ValueError(text)
             value = float(text)
         except ValueError:
-            raise InputError(source, lineno, name, f"{text!r} is not a number") from None
+            raise InputError(source, lineno, name, f"{_shown(text)!r} is not a number") from None
         if not math.isfinite(value):
-            raise InputError(source, lineno, name, f"{text!r} is not a finite number (NaN/inf not allowed)")
+            raise InputError(source, lineno, name, f"{_shown(text)!r} is not a finite number (NaN/inf not allowed)")
         row.append(value)
     return row
+
+
+def _shown(text: str) -> str:
+    return text if len(text) <= SHOWN_FIELD_CHARS else text[: SHOWN_FIELD_CHARS - 3] + "..."
 
 
 def _validated_route(t, x, y, z, yaw, *, source: str, lines: list[int] | None) -> Route:
@@ -232,13 +242,20 @@ def _validated_route(t, x, y, z, yaw, *, source: str, lines: list[int] | None) -
             also = f" (same as line {first})" if first is not None else f" (same as row {i})"
             raise InputError(source, line, "t", f"{prefix}duplicate t {t[i].item()!r}{also}")
         raise InputError(source, line, "t", f"{prefix}t must increase (previous {t[i - 1].item()!r}, here {t[i].item()!r})")
-    for name, arr, lo, hi in (("z", z, MIN_DEPTH_M, MAX_DEPTH_M),
-                              ("x", x, -MAX_HORIZONTAL_M, MAX_HORIZONTAL_M),
-                              ("y", y, -MAX_HORIZONTAL_M, MAX_HORIZONTAL_M)):
+    bad = np.flatnonzero(dt < MIN_TIME_STEP_S)
+    if bad.size:
+        i = int(bad[0]) + 1
+        line, prefix = where(i)
+        raise InputError(source, line, "t", f"{prefix}t steps by {dt[i - 1].item():.3g} s from the previous row, "
+                                            f"less than {MIN_TIME_STEP_S:g} s")
+    for name, arr, lo, hi, unit in (("z", z, MIN_DEPTH_M, MAX_DEPTH_M, "m"),
+                                    ("x", x, -MAX_HORIZONTAL_M, MAX_HORIZONTAL_M, "m"),
+                                    ("y", y, -MAX_HORIZONTAL_M, MAX_HORIZONTAL_M, "m"),
+                                    ("yaw", yaw, -MAX_ABS_YAW_DEG, MAX_ABS_YAW_DEG, "deg")):
         bad = np.flatnonzero((arr < lo) | (arr > hi))
         if bad.size:
             i = int(bad[0])
             line, prefix = where(i)
-            raise InputError(source, line, name, f"{prefix}{arr[i].item()!r} is outside [{lo:g}, {hi:g}] m")
+            raise InputError(source, line, name, f"{prefix}{arr[i].item()!r} is outside [{lo:g}, {hi:g}] {unit}")
     yaw_unwrapped = np.unwrap(yaw, discont=YAW_WRAP_DEG, period=360.0)
     return Route(t=t, x=x, y=y, z=z, yaw_deg=yaw_unwrapped, source=source)

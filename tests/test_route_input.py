@@ -132,6 +132,23 @@ def test_positions_out_of_range(row, field):
     assert (e.line, e.field) == (4, field) and "outside" in e.rule
 
 
+def test_t_steps_under_a_microsecond_are_refused():
+    e = error_of("t,x,y,z,yaw\n0,0,0,1,0\n1,0,0,1,0\n1.0000000001,1,0,1,0\n2,0,0,1,0\n")
+    assert (e.line, e.field) == (4, "t") and "less than 1e-06 s" in str(e)
+    with pytest.raises(InputError, match="row 2: t steps by 1e-300 s"):
+        route_from_arrays([0, 1e-300, 2e-300, 3e-300], [0, 1, 0, 1], [0] * 4, [1] * 4, [0] * 4)
+
+
+def test_absurd_yaw_is_refused():
+    e = error_of("t,x,y,z,yaw\n0,0,0,1,0\n1,0,0,1,0\n2,0,0,1,0\n3,0,0,1,1e308\n")
+    assert (e.line, e.field) == (5, "yaw") and "outside [-1e+06, 1e+06] deg" in str(e)
+
+
+def test_a_long_bad_value_is_quoted_cut_short():
+    e = error_of("t,x,y,z,yaw\n0,0,0,1," + "a" * 100_000 + "\n")
+    assert (e.line, e.field) == (2, "yaw") and len(str(e)) < 120 and "aaa...' is not a number" in str(e)
+
+
 def test_yaw_wraps_are_unwrapped():
     r = parse_route_csv("t,x,y,z,yaw\n0,0,0,1,350\n1,0,0,1,10\n2,0,0,1,100\n3,0,0,1,-100\n4,0,0,1,179\n")
     np.testing.assert_allclose(r.yaw_deg, [350, 370, 460, 620, 539])
