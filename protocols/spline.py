@@ -116,7 +116,10 @@ class SplineReference:
             if v.shape != t.shape:
                 raise InputError(source, None, name, f"has {v.shape[0]} values but t has {t.shape[0]}")
             cols.append(v)
-        per_channel = not_a_knot_coefficients(t, np.column_stack(cols))
+        with np.errstate(over="ignore", invalid="ignore"):     # overflow is reported just below
+            per_channel = not_a_knot_coefficients(t, np.column_stack(cols))
+        if not np.all(np.isfinite(per_channel)):
+            raise InputError(source, None, "t", "knots too close together: the spline coefficients overflow")
         return cls(t, dict(zip(CHANNELS, per_channel)))
 
     @classmethod

@@ -264,6 +264,11 @@ def test_fit_rejects_bad_knots(t, x, field, words):
     assert e.value.field == field and words in e.value.rule
 
 
+def test_fit_refuses_knots_whose_spline_overflows():
+    with pytest.raises(InputError, match="knots too close together"):
+        SplineReference.fit([0, 1e-300, 2e-300, 3e-300], [0, 1, 0, 1], [0] * 4, [1] * 4, [0] * 4)
+
+
 @pytest.mark.parametrize("indices, words", [
     ([0], "at least 2"), ([0, 5, 5, 9], "strictly increase"), ([3, 1, 9], "strictly increase"),
     ([-1, 4, 9], "strictly increase within 0..9"), ([0, 4, 10], "within 0..9"),
