@@ -7,6 +7,7 @@ construction); the MAVLink layer (sitl.mavlink) and the companion's in-process h
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
 import os
@@ -15,6 +16,7 @@ from protocols.geo import DEFAULT_HOME
 from sitl.autopilot import Autopilot
 from sitl.params import ParameterStore
 from sitl.plant import DEFAULT_DT_S, Plant
+from sitl.scenario import load_scenario
 from sitl.sensors import SensorReadings
 from sitl.vehicle import load_vehicle
 
@@ -28,13 +30,6 @@ def _load_scenario(scenario):
     """
     if scenario is None or not isinstance(scenario, (str, os.PathLike)):
         return scenario
-    try:
-        from sitl.scenario import load_scenario
-    except ImportError:
-        if scenario == "default":
-            log.warning("sitl.scenario is not available; 'default' falls back to still water")
-            return None
-        raise
     return load_scenario(os.fspath(scenario))
 
 
@@ -59,7 +54,10 @@ class Simulator:
         seed = int(getattr(sc, "seed", 0)) if seed is None else seed
         dt = float(getattr(sc, "dt", DEFAULT_DT_S)) if dt is None else dt
         vehicle_params = load_vehicle(vehicle if vehicle is not None else getattr(sc, "vehicle", "remus100"))
-        self.plant = Plant(vehicle_params, getattr(sc, "environment", None), dt=dt, seed=seed,
+        # Each simulator gets its own copy of the water: the turbulence process has state, and two simulators
+        # made from one Scenario object must run independently (and, with one seed, identically).
+        environment = copy.deepcopy(getattr(sc, "environment", None))
+        self.plant = Plant(vehicle_params, environment, dt=dt, seed=seed,
                            eta0=getattr(sc, "eta0", None), nu0=getattr(sc, "nu0", None),
                            sensor_config=getattr(sc, "sensor_config", None),
                            fault_schedule=getattr(sc, "faults", ()) or ())

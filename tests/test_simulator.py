@@ -91,3 +91,16 @@ def test_determinism_same_seed_same_inputs_same_trajectory():
     c = _fly_pool(2)                                   # the pool has sensor noise and turbulence
     assert not np.array_equal(a, c)
     assert np.abs(a[-1, :3] - c[-1, :3]).max() < 5.0   # ... but the same flight
+
+
+def test_two_simulators_from_one_scenario_object_run_independently_and_identically():
+    from sitl.scenario import load_scenario
+    from sitl.simulator import Simulator
+
+    scenario = load_scenario("pool")
+    a = Simulator(scenario, seed=3)
+    a.run_for(5.0)
+    b = Simulator(scenario, seed=3)
+    b.run_for(5.0)
+    assert a.plant.environment is not b.plant.environment
+    assert (a.plant.eta == b.plant.eta).all()
