@@ -401,3 +401,17 @@ def test_a_message_that_cannot_be_packed_is_logged_not_raised():
     link.send(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 2**40, 0, 3), 0.0)  # custom_mode beyond uint32
     link.send(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 0.0)
     assert link.stats.pack_errors == 1 and len(sent) == 1
+
+
+def test_signed_frame_behind_a_false_header_is_accepted_once():
+    """Regression: the frame found behind a false header must not be decoded twice (pymavlink's replay
+    check would then reject the signed message as old)."""
+    key = bytes(range(32))
+    link, _ = _link(SigningPolicy(key))
+    signer = client()
+    signer.signing.secret_key = key
+    signer.signing.sign_outgoing = True
+    signer.signing.timestamp = signing_timestamp_now()
+    cmd = frame(mavlink2.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0), signer)
+    got = link.receive_bytes(b"\xfd\xff\x00" + cmd, 0.0)
+    assert [m.get_type() for m in got] == ["COMMAND_LONG"] and got[0].get_signed()

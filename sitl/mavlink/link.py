@@ -156,13 +156,14 @@ class Link:
             i = j
             total = _frame_length(buf, i, n)
             if total is None or n - i < total:
-                k = self._valid_frame_after(buf, i, n)
-                if k is None:
+                found = self._valid_frame_after(buf, i, n)
+                if found is None:
                     break  # wait for more bytes
                 self._count_bad("false start-of-frame")
-                i = k
-                continue
-            msg = self._decode(buf[i:i + total])
+                # use the frame already decoded: decoding a signed frame twice would fail the replay check
+                i, total, msg = found
+            else:
+                msg = self._decode(buf[i:i + total])
             if msg is None:
                 i += 1
                 continue
@@ -191,7 +192,8 @@ class Link:
             self._count_bad(getattr(exc, "message", None) or repr(exc))
             return None
 
-    def _valid_frame_after(self, buf: bytearray, i: int, n: int) -> int | None:
+    def _valid_frame_after(self, buf: bytearray, i: int, n: int) -> tuple[int, int, object] | None:
+        """The first complete, valid frame after a false header at ``i``: (start, length, message)."""
         k = _next_stx(buf, i + 1)
         while 0 <= k < n:
             total = _frame_length(buf, k, n)
@@ -201,7 +203,7 @@ class Link:
                 except Exception:
                     msg = None
                 if msg is not None and not msg.get_type().startswith("UNKNOWN"):
-                    return k
+                    return k, total, msg
             k = _next_stx(buf, k + 1)
         return None
 

@@ -46,7 +46,7 @@ from sitl.mavlink.telemetry import FIRMWARE_VERSION, TelemetryBuilder
 log = logging.getLogger(__name__)
 
 # Parameters
-REJECTION_TEXT_INTERVAL_S = 1.0  # the same rejection STATUSTEXT at most once a second (wall)
+REJECTION_TEXT_INTERVAL_S = 1.0  # the same rejection STATUSTEXT at most once per SITL second
 REJECTION_TEXT_MEMORY = 256
 MAX_POLL_S = 0.05
 STATUSTEXT_LEN = 50
@@ -222,7 +222,10 @@ class SitlServer:
         return link.streams
 
     def _load_and_errors(self) -> tuple[int, int]:
-        return self._load_permille, sum(lk.stats.bad_data for lk in self.links)
+        """SYS_STATUS load (busy share of wall time; 0 in lockstep, where it is meaningless and would make
+        runs differ) and the count of bad packets received."""
+        load = 0 if self.clock.lockstep else self._load_permille
+        return load, sum(lk.stats.bad_data for lk in self.links)
 
     # --- outbox (used by the services) ---------------------------------------------------------------
     def send_to(self, link: Link, msg) -> None:
@@ -249,12 +252,12 @@ class SitlServer:
         """Log a rejected input and tell the ground stations (one STATUSTEXT per text per second)."""
         self.rejections += 1
         log.warning("%s: rejected %s", link.name, text)
-        wall = time.monotonic()
-        if wall - self._last_text.get(text, -math.inf) >= REJECTION_TEXT_INTERVAL_S:
+        now = self.now  # SITL time, so that what is sent does not depend on wall-clock timing
+        if now - self._last_text.get(text, -math.inf) >= REJECTION_TEXT_INTERVAL_S:
             if len(self._last_text) >= REJECTION_TEXT_MEMORY:  # hostile input makes endless distinct texts
                 self._last_text = {t: w for t, w in self._last_text.items()
-                                   if wall - w < REJECTION_TEXT_INTERVAL_S}
-            self._last_text[text] = wall
+                                   if now - w < REJECTION_TEXT_INTERVAL_S}
+            self._last_text[text] = now
             self.statustext(mavlink2.MAV_SEVERITY_WARNING, text)
 
     # --- inbound -------------------------------------------------------------------------------------
