@@ -23,8 +23,8 @@ heading_weight = 1.0
 ```
 
 Only ``[mission]`` with ``name`` and ``route`` is required; every other key has the default shown. Unknown
-sections or keys, wrong types (a bool is not a number; an integer is accepted where a float is expected) and
-out-of-range values raise `protocols.errors.InputError` with field ``section.key``. TOML syntax errors report
+sections or keys, wrong types (a bool is not a number; an integer is accepted where a float is expected),
+control characters in ``name`` or ``route`` and out-of-range values raise `protocols.errors.InputError` with field ``section.key``. TOML syntax errors report
 the line tomllib gives. Semantic errors have line None (tomllib keeps no positions).
 """
 
@@ -98,18 +98,23 @@ def _in_range(lo: float, hi: float, *, lo_open: bool = False, hi_open: bool = Fa
 
 
 def _name(v: str) -> str | None:
-    return None if NAME_PATTERN.match(v) else f"{v!r} is not a name (lowercase letters, digits, '_' or '-')"
+    return None if NAME_PATTERN.match(v) else f"'{printable(v)}' is not a name (lowercase letters, digits, '_' or '-')"
 
 
 def _nonempty(v: str) -> str | None:
-    return None if v.strip() else "must not be empty"
+    if not v.strip():
+        return "must not be empty"
+    if not v.isprintable():          # it ends up in log lines and error messages, which are one line each
+        return f"'{printable(v)}' contains control characters (line breaks, tabs...)"
+    return None
 
 
 def _route(v: str) -> str | None:
-    if not v.strip():
-        return "must not be empty"
+    problem = _nonempty(v)
+    if problem:
+        return problem
     if v.startswith("builtin:") and v not in BUILTIN_ROUTE_NAMES:
-        return f"unknown built-in route {v!r} (known: {', '.join(BUILTIN_ROUTE_NAMES)})"
+        return f"unknown built-in route '{printable(v)}' (known: {', '.join(BUILTIN_ROUTE_NAMES)})"
     return None
 
 

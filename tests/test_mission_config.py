@@ -140,11 +140,14 @@ def test_out_of_range_values(section, key, value):
     ("vehicle", '"REMUS 100"', "is not a name"), ("vehicle", '""', "is not a name"),
     ("name", '"  "', "must not be empty"), ("route", '""', "must not be empty"),
     ("route", '"builtin:atlantis"', "unknown built-in route"),
+    ("route", '"a\\nb.csv"', "control characters"), ("name", '"survey\\tone"', "control characters"),
+    ("vehicle", '"' + "x" * 5000 + '"', "is not a name"),
 ])
 def test_bad_names(key, value, words):
     keys = {"name": '"m"', "route": '"r.csv"', "vehicle": '"remus100"', key: value}
     e = error_of("[mission]\n" + "".join(f"{k} = {v}\n" for k, v in keys.items()))
     assert e.field == f"mission.{key}" and words in e.rule
+    assert str(e).isprintable() and len(str(e)) < 160
 
 
 def test_a_file_whose_name_starts_with_builtin_is_just_a_file():
