@@ -15,17 +15,23 @@ from pathlib import Path
 from companion.builtin import load_builtin_route
 from protocols.errors import InputError
 from protocols.mission_config import MissionConfig, parse_mission_toml
-from protocols.route import BUILTIN_ROUTE_NAMES, MAX_ROUTE_BYTES, MAX_ROUTE_ROWS, Route, parse_route_csv
+from protocols.route import BUILTIN_ROUTE_NAMES, MAX_ROUTE_BYTES, MAX_ROUTE_ROWS, Route, parse_route_csv, printable
 from protocols.site import MISSION_FILE, builtin_mission_text
 
 log = logging.getLogger(__name__)
 
 MAX_MISSION_BYTES = 1024 * 1024
+MAX_SHOWN_PATH_CHARS = 300
+
+
+def shown_path(path: str | os.PathLike) -> str:
+    """A path as error messages show it: control characters (a newline in a file name) escaped."""
+    return printable(os.fspath(path), MAX_SHOWN_PATH_CHARS)
 
 
 def read_text_file(path: str | os.PathLike, max_bytes: int) -> str:
     """The UTF-8 text of a file no larger than ``max_bytes`` (checked before reading), or InputError."""
-    source = str(path)
+    source = shown_path(path)
     try:
         size = os.stat(path).st_size
     except FileNotFoundError:
@@ -60,7 +66,7 @@ def load_route(path: str | os.PathLike, *, max_rows: int = MAX_ROUTE_ROWS) -> Ro
         return builtin_route()
     if str(path).startswith("builtin:"):
         raise InputError(str(path), None, None, f"unknown built-in route (known: {', '.join(BUILTIN_ROUTE_NAMES)})")
-    route = parse_route_csv(read_text_file(path, MAX_ROUTE_BYTES), source=str(path), max_rows=max_rows)
+    route = parse_route_csv(read_text_file(path, MAX_ROUTE_BYTES), source=shown_path(path), max_rows=max_rows)
     log.info("loaded route %s: %d points over %.1f s", path, route.n, route.duration)
     return route
 
@@ -72,7 +78,7 @@ def builtin_route() -> Route:
 
 def load_mission(path: str | os.PathLike) -> MissionConfig:
     """Load and validate a mission TOML; its ``route`` comes back resolved against the TOML's directory."""
-    config = parse_mission_toml(read_text_file(path, MAX_MISSION_BYTES), source=str(path))
+    config = parse_mission_toml(read_text_file(path, MAX_MISSION_BYTES), source=shown_path(path))
     if config.route_is_builtin:
         return config
     route = Path(config.route).expanduser()

@@ -271,6 +271,15 @@ def test_missing_file(tmp_path):
         load_route(tmp_path / "nope.csv")
 
 
+def test_a_file_name_with_a_line_break_stays_on_one_line(tmp_path):
+    p = tmp_path / "two\nlines.csv"
+    p.write_text("t,x,y,z,yaw\n0,0,0,1,0\n")
+    e = pytest.raises(InputError, load_route, p).value
+    assert str(e).isprintable() and "two\\nlines.csv: route has 1 points" in str(e)
+    e = pytest.raises(InputError, load_route, tmp_path / "gone\n.csv").value
+    assert str(e).isprintable() and "file not found" in str(e)
+
+
 def test_directory_instead_of_file(tmp_path):
     with pytest.raises(InputError, match="is a directory"):
         load_route(tmp_path)
