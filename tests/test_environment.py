@@ -23,6 +23,7 @@ def test_layered_current_interpolates_components_in_depth_and_holds_beyond_the_e
     assert current.north_east(-1.0) == pytest.approx((0.0, 0.3), abs=1e-12)
     assert current.north_east(0.0) == pytest.approx((0.0, 0.3), abs=1e-12)
     assert current.north_east(5.0) == pytest.approx((0.05, 0.15))
+    assert current.north_east(2.5) == pytest.approx((0.025, 0.225))      # a quarter of the way down
     assert current.north_east(50.0) == pytest.approx((0.1, 0.0), abs=1e-12)
 
 

@@ -25,19 +25,21 @@ def _readings(config: SensorConfig, n: int, seed: int = 4):
 def test_noise_and_bias_statistics_match_the_configuration():
     n = 20000
     plant, readings = _readings(NOISY, n)
-    truth = {"depth_m": 20.0, "roll_rad": 0.0, "yaw_rad": 1.0, "q": 0.0, "dvl_u": 0.0, "altitude_m": 10.0,
-             "nav_y": -3.0, "water_temp_c": 4.0}
-    spec = {"depth_m": NOISY.depth, "roll_rad": NOISY.attitude, "yaw_rad": NOISY.attitude, "q": NOISY.gyro,
-            "dvl_u": NOISY.dvl, "altitude_m": NOISY.altitude, "nav_y": NOISY.nav, "water_temp_c": NOISY.temperature}
-    for name, true_value in truth.items():
+    c = NOISY
+    truth_and_spec = {                                    # every noisy channel: (true value, its NoiseSpec)
+        "depth_m": (20.0, c.depth), "roll_rad": (0.0, c.attitude), "pitch_rad": (0.0, c.attitude),
+        "yaw_rad": (1.0, c.attitude), "p": (0.0, c.gyro), "q": (0.0, c.gyro), "r": (0.0, c.gyro),
+        "dvl_u": (0.0, c.dvl), "dvl_v": (0.0, c.dvl), "dvl_w": (0.0, c.dvl), "altitude_m": (10.0, c.altitude),
+        "nav_x": (5.0, c.nav), "nav_y": (-3.0, c.nav), "nav_z": (20.0, c.nav), "water_temp_c": (4.0, c.temperature)}
+    errors = []
+    for name, (true_value, expected) in truth_and_spec.items():
         values = np.array([getattr(r, name) for r in readings])
-        expected = spec[name]
         assert values.mean() - true_value == pytest.approx(expected.bias, abs=5 * expected.sd / math.sqrt(n)), name
         assert values.std() == pytest.approx(expected.sd, rel=0.03), name
-    # errors of different sensors are independent
-    depth = np.array([r.depth_m for r in readings])
-    dvl = np.array([r.dvl_u for r in readings])
-    assert abs(np.corrcoef(depth, dvl)[0, 1]) < 0.03
+        errors.append((values - values.mean()) / values.std())
+    # the errors of all channels are mutually independent (no shared draws)
+    corr = np.corrcoef(np.array(errors))
+    assert np.max(np.abs(corr - np.identity(len(errors)))) < 0.03
 
 
 def test_ideal_sensors_report_the_truth():
@@ -76,8 +78,8 @@ def test_navigation_drift_is_a_random_walk():
     finals = []
     for seed in range(300):
         sensors = Sensors(SensorConfig(nav_drift_m_sqrt_s=k), seed=seed)
-        for step in range(101):
-            r = sensors.read(step * 1.0, [0.0] * 6, [0.0] * 6, math.inf, False, 4.0, 1026.0, 9.81)
+        for step in range(401):                                   # read every 0.25 s for 100 s
+            r = sensors.read(step * 0.25, [0.0] * 6, [0.0] * 6, math.inf, False, 4.0, 1026.0, 9.81)
         finals.append((r.nav_x, r.nav_z))
     finals = np.array(finals)
     assert np.std(finals[:, 0]) == pytest.approx(k * math.sqrt(100.0), rel=0.15)     # sd grows like sqrt(t)
