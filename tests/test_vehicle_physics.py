@@ -485,6 +485,8 @@ def test_jammed_fin_holds_its_angle(remus):
     plant = Plant(remus, deep_water(), eta0=at_depth())
     plant.faults.rudder_jammed_rad = 0.12
     plant.faults.stern_jammed_rad = -0.05
+    plant.step(ActuatorCommand(rudder_rad=-0.2, stern_rad=0.2, rpm=FULL_RPM))
+    assert tuple(plant.actuators[:2]) == (0.12, -0.05)              # stuck there at once, no servo lag
     plant.run(ActuatorCommand(rudder_rad=-0.2, stern_rad=0.2, rpm=FULL_RPM), 10.0)
     assert plant.actuators[0] == pytest.approx(0.12) and plant.actuators[1] == pytest.approx(-0.05)
     assert plant.nu[5] > 0                                         # turning the jammed way
