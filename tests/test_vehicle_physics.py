@@ -249,7 +249,9 @@ def test_full_rudder_turning_circle_is_plausible(remus):
     u, v, r = plant.nu[0], plant.nu[1], plant.nu[5]
     assert r > 0                                                  # positive rudder turns to starboard
     assert diameter == pytest.approx(2 * math.hypot(u, v) / r, rel=0.03)   # steady turn: D = 2 U / r
-    assert 10.0 < diameter < 40.0                                 # REMUS-size: tens of metres, not hundreds
+    # Fossen's own remus100.py (15 deg rudder, 1525 rpm, 20 strips, Euler at 0.02 s) turns a 34.3 m circle
+    # at r = 8.35 deg/s (reviewer's port, not shipped); our 31.9 kg (his spheroid mass is 31.03 kg) gives ~34.7 m
+    assert diameter == pytest.approx(34.3, rel=0.04)
     assert abs(steady[:, 2].max() - steady[:, 2].min()) < 2.0      # no wild depth excursions
 
 
