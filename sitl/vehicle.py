@@ -199,18 +199,8 @@ def _params_from_toml(root: ConfigTable) -> VehicleParams:
         max_rpm=prop.number("max_rpm", positive=True),
         rpm_time_constant_s=prop.number("time_constant_s", positive=True),
         max_rpm_rate=_slew_limit(prop, "max_rate_rpm_s", 1.0),
-        rudder_lift_coefficient=rudder.number("lift_coefficient", minimum=0.0),
-        rudder_area_m2=rudder.number("area_m2", minimum=0.0),
-        rudder_x_m=rudder.number("x_m"),
-        max_rudder_rad=math.radians(rudder.number("max_deg", positive=True, maximum=90.0)),
-        rudder_time_constant_s=rudder.number("time_constant_s", positive=True),
-        max_rudder_rate_rad_s=_slew_limit(rudder, "max_rate_deg_s", math.pi / 180.0),
-        stern_lift_coefficient=stern.number("lift_coefficient", minimum=0.0),
-        stern_area_m2=stern.number("area_m2", minimum=0.0),
-        stern_x_m=stern.number("x_m"),
-        max_stern_rad=math.radians(stern.number("max_deg", positive=True, maximum=90.0)),
-        stern_time_constant_s=stern.number("time_constant_s", positive=True),
-        max_stern_rate_rad_s=_slew_limit(stern, "max_rate_deg_s", math.pi / 180.0),
+        **_fin_values(rudder, "rudder"),
+        **_fin_values(stern, "stern"),
     )
     method = added.string("method", "lamb", choices=("lamb", "diagonal"))
     if method == "diagonal":
@@ -225,6 +215,16 @@ def _params_from_toml(root: ConfigTable) -> VehicleParams:
     for table in (root, water, hull, body, added, damping, prop, rudder, stern):
         table.finish()
     return VehicleParams(**values)
+
+
+def _fin_values(table: ConfigTable, fin: str) -> dict[str, float]:
+    """The six numbers of one control surface ([rudder] or [stern_planes]) as VehicleParams fields."""
+    return {f"{fin}_lift_coefficient": table.number("lift_coefficient", minimum=0.0),
+            f"{fin}_area_m2": table.number("area_m2", minimum=0.0),
+            f"{fin}_x_m": table.number("x_m"),
+            f"max_{fin}_rad": math.radians(table.number("max_deg", positive=True, maximum=90.0)),
+            f"{fin}_time_constant_s": table.number("time_constant_s", positive=True),
+            f"max_{fin}_rate_rad_s": _slew_limit(table, "max_rate_deg_s", math.pi / 180.0)}
 
 
 def _slew_limit(table: ConfigTable, key: str, factor: float) -> float:
