@@ -41,21 +41,8 @@ def decode_param_id(raw) -> str:
 
 
 def param_type(store, name: str) -> int:
-    """INT32 for integer parameters, REAL32 otherwise (from the ParamDef when the store exposes it)."""
-    definition = None
-    for attr in ("definition", "def_of", "get_def"):
-        fn = getattr(store, attr, None)
-        if callable(fn):
-            try:
-                definition = fn(name)
-            except (KeyError, InputError):
-                definition = None
-            break
-    if definition is None:
-        defs = getattr(store, "defs", None) or getattr(store, "_defs", None)
-        if isinstance(defs, dict):
-            definition = defs.get(name)
-    if definition is not None and getattr(definition, "integer", False):
+    """INT32 for integer parameters (``ParamDef.integer``), REAL32 otherwise."""
+    if store.definition(name).integer:
         return mavlink2.MAV_PARAM_TYPE_INT32
     return mavlink2.MAV_PARAM_TYPE_REAL32
 

@@ -30,6 +30,7 @@ from collections import deque
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from sitl.autopilot import MissionItem
 from sitl.clock import SimClock
 from sitl.mavlink import setpoints
 from sitl.mavlink.commands import CommandHandler, Outcome, set_mode_outcome
@@ -42,6 +43,7 @@ from sitl.mavlink.replay import HEADER, RecordedInput, format_input
 from sitl.mavlink.signing import SigningPolicy
 from sitl.mavlink.streams import DEFAULT_GROUP_RATES_HZ, MAX_RATE_HZ, STREAM_RATE_PARAMS, StreamScheduler
 from sitl.mavlink.telemetry import FIRMWARE_VERSION, TelemetryBuilder
+from sitl.params import ParamDef
 
 log = logging.getLogger(__name__)
 
@@ -72,6 +74,9 @@ def statustext_messages(severity: int, text: str, text_id: int) -> list:
 
 
 class SitlServer:
+    """A Simulator behind MAVLink 2 endpoints (see the module docstring). ``open()`` the transports,
+    ``run()`` the loop, ``close()``; in process, ``attach_link`` / ``deliver`` / ``step_once`` drive it."""
+
     def __init__(self, sim, *, sysid: int = 1, clock: SimClock | None = None,
                  listen: list[EndpointSpec] = (), out: list[EndpointSpec] = (), signing_key: bytes | None = None,
                  signing_key_path: str | None = None, params_file: str | None = None,
@@ -118,8 +123,6 @@ class SitlServer:
     # --- setup ---------------------------------------------------------------------------------------
     def _define_params(self) -> None:
         """SIM_LINK_* (link faults) and SR0_* (default stream rates) join the vehicle's ParameterStore."""
-        from sitl.params import ParamDef
-
         defs = [ParamDef(name, default, lo, hi, desc) for name, default, lo, hi, desc in LINK_FAULT_PARAMS]
         defs += [ParamDef(name, DEFAULT_GROUP_RATES_HZ[group], 0, MAX_RATE_HZ,
                           f"Stream rate (Hz) of MAV_DATA_STREAM {group} on every link", integer=True)
@@ -407,8 +410,6 @@ class SitlServer:
     def _commit_mission(self, mission_type: int, items: list[StoredItem]) -> tuple[bool, str]:
         if mission_type != mavlink2.MAV_MISSION_TYPE_MISSION:
             return True, ""
-        from sitl.autopilot import MissionItem
-
         converted = []
         for it in items:
             x, y = it.xy_float()
