@@ -14,7 +14,8 @@ CSV format
   blank lines are fine). A leading UTF-8 byte-order mark is ignored. Line numbers in errors count every
   physical line of the file, 1-based.
 - ``t`` must strictly increase (a repeated ``t`` is reported as a duplicate), by at least ``MIN_TIME_STEP_S``
-  (1 us) between rows: closer way-points are a planner's mistake and would overflow the spline's coefficients.
+  (1 us) between rows: closer way-points are a planner's mistake and would overflow the spline's coefficients;
+  ``|t|`` may not exceed ``MAX_ABS_TIME_S`` (about 32 years, where a float still resolves 1 us steps).
 - At least ``MIN_ROUTE_POINTS`` (4) rows and at most ``MAX_ROUTE_ROWS`` (100,000); the text may not exceed
   ``MAX_ROUTE_BYTES``.
 - ``z`` must lie in [``MIN_DEPTH_M``, ``MAX_DEPTH_M``] and ``|x|``, ``|y|`` within ``MAX_HORIZONTAL_M`` (a local
@@ -48,6 +49,7 @@ MAX_HORIZONTAL_M = 1_000_000.0        # 1000 km from the local origin
 YAW_WRAP_DEG = 180.0                  # a larger step between rows is a wrap
 MAX_ABS_YAW_DEG = 1_000_000.0         # ~2800 turns; float64 still resolves 1e-10 deg there
 MIN_TIME_STEP_S = 1e-6                # closer rows make not-a-knot coefficients ~ dx / dt^3 overflow
+MAX_ABS_TIME_S = 1e9                  # float64 spacing there is 1.2e-7 s, below MIN_TIME_STEP_S
 SHOWN_FIELD_CHARS = 40                # a bad value is quoted in the error up to this length
 COMMENT = "#"
 BUILTIN_ROUTE_NAMES = ("builtin", "builtin:hydrothermal")   # names of the shipped route wherever a path goes
@@ -248,7 +250,8 @@ def _validated_route(t, x, y, z, yaw, *, source: str, lines: list[int] | None) -
         line, prefix = where(i)
         raise InputError(source, line, "t", f"{prefix}t steps by {dt[i - 1].item():.3g} s from the previous row, "
                                             f"less than {MIN_TIME_STEP_S:g} s")
-    for name, arr, lo, hi, unit in (("z", z, MIN_DEPTH_M, MAX_DEPTH_M, "m"),
+    for name, arr, lo, hi, unit in (("t", t, -MAX_ABS_TIME_S, MAX_ABS_TIME_S, "s"),
+                                    ("z", z, MIN_DEPTH_M, MAX_DEPTH_M, "m"),
                                     ("x", x, -MAX_HORIZONTAL_M, MAX_HORIZONTAL_M, "m"),
                                     ("y", y, -MAX_HORIZONTAL_M, MAX_HORIZONTAL_M, "m"),
                                     ("yaw", yaw, -MAX_ABS_YAW_DEG, MAX_ABS_YAW_DEG, "deg")):

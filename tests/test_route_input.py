@@ -139,6 +139,11 @@ def test_t_steps_under_a_microsecond_are_refused():
         route_from_arrays([0, 1e-300, 2e-300, 3e-300], [0, 1, 0, 1], [0] * 4, [1] * 4, [0] * 4)
 
 
+def test_absurd_times_are_refused():
+    e = error_of("t,x,y,z,yaw\n0,0,0,1,0\n1,0,0,1,0\n2,0,0,1,0\n3e9,0,0,1,0\n")
+    assert (e.line, e.field) == (5, "t") and "outside [-1e+09, 1e+09] s" in str(e)
+
+
 def test_absurd_yaw_is_refused():
     e = error_of("t,x,y,z,yaw\n0,0,0,1,0\n1,0,0,1,0\n2,0,0,1,0\n3,0,0,1,1e308\n")
     assert (e.line, e.field) == (5, "yaw") and "outside [-1e+06, 1e+06] deg" in str(e)
