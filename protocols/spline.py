@@ -119,7 +119,7 @@ class SplineReference:
         with np.errstate(over="ignore", invalid="ignore"):     # overflow is reported just below
             per_channel = not_a_knot_coefficients(t, np.column_stack(cols))
         if not np.all(np.isfinite(per_channel)):
-            raise InputError(source, None, "t", "knots too close together: the spline coefficients overflow")
+            raise InputError(source, None, "t", "knot spacing too small or too large: the spline coefficients overflow")
         return cls(t, dict(zip(CHANNELS, per_channel)))
 
     @classmethod

@@ -265,8 +265,9 @@ def test_fit_rejects_bad_knots(t, x, field, words):
 
 
 def test_fit_refuses_knots_whose_spline_overflows():
-    with pytest.raises(InputError, match="knots too close together"):
-        SplineReference.fit([0, 1e-300, 2e-300, 3e-300], [0, 1, 0, 1], [0] * 4, [1] * 4, [0] * 4)
+    for t in ([0, 1e-300, 2e-300, 3e-300], [0, 1e200, 2e200, 3e200]):
+        with pytest.raises(InputError, match="knot spacing too small or too large"):
+            SplineReference.fit(t, [0, 1, 0, 1], [0] * 4, [1] * 4, [0] * 4)
 
 
 @pytest.mark.parametrize("indices, words", [
