@@ -535,6 +535,79 @@ def _fuzz(server, rng, rounds: int, c: Client | None = None) -> Client:
     return c
 
 
+FUZZED_MESSAGES = ("HEARTBEAT", "COMMAND_LONG", "COMMAND_INT", "SET_MODE", "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ",
+                   "PARAM_SET", "MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_REQUEST_LIST",
+                   "MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_CLEAR_ALL", "MISSION_ACK", "MISSION_SET_CURRENT",
+                   "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT", "SET_ATTITUDE_TARGET",
+                   "MANUAL_CONTROL", "REQUEST_DATA_STREAM", "TIMESYNC", "PING")
+INT_RANGES = {"uint8_t": (0, 2**8 - 1), "int8_t": (-2**7, 2**7 - 1), "uint16_t": (0, 2**16 - 1),
+              "int16_t": (-2**15, 2**15 - 1), "uint32_t": (0, 2**32 - 1), "int32_t": (-2**31, 2**31 - 1),
+              "uint64_t": (0, 2**64 - 1), "int64_t": (-2**63, 2**63 - 1)}
+NASTY_FLOATS = (float("nan"), float("inf"), -float("inf"), 3e38, -3e38, 0.0, 1.0, -1.0, 0.5, 1e-45)
+
+
+def _random_message(rng, server):
+    """A well-formed message of a handled type whose fields are random, extreme, NaN or infinite."""
+    cls = mavlink2.mavlink_map[getattr(mavlink2, "MAVLINK_MSG_ID_" + FUZZED_MESSAGES[rng.integers(len(FUZZED_MESSAGES))])]
+    types = dict(zip(cls.fieldnames, cls.fieldtypes))
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+    commands = list(server.commands.table)
+
+    def scalar(kind):
+        if kind in ("float", "double"):
+            return NASTY_FLOATS[rng.integers(len(NASTY_FLOATS))] if rng.random() < 0.5 else float(rng.normal(0, 100))
+        lo, hi = INT_RANGES[kind]
+        return (lo, hi, 0, 1, int(rng.integers(0, min(hi, 2**62))))[int(rng.integers(5))]
+
+    values = {}
+    for name in cls.fieldnames:
+        kind, n = types[name], lengths[name]
+        if kind == "char":
+            values[name] = bytes(rng.integers(32, 127, int(rng.integers(0, n + 1)), dtype=np.uint8))
+        elif n:
+            values[name] = [scalar(kind) for _ in range(n)]
+        elif name in ("target_system", "target") and rng.random() < 0.9:
+            values[name] = 1
+        elif name == "command" and rng.random() < 0.8:
+            values[name] = int(commands[rng.integers(len(commands))])
+        elif name == "mission_type" and rng.random() < 0.8:
+            values[name] = (0, 1, 2, 255)[int(rng.integers(4))]
+        else:
+            values[name] = scalar(kind)
+    return cls(**values)
+
+
+def _structured_fuzz(server, caplog, rounds: int, seed: int) -> None:
+    c = Client(server)
+    rng = np.random.default_rng(seed)
+    with caplog.at_level(logging.ERROR, logger="sitl.mavlink.server"):
+        for k in range(rounds):
+            c.send(_random_message(rng, server))
+            if k % 10 == 0:
+                c.heartbeat()
+                c.step()
+                c.frames.clear()
+    safety_net = [r.getMessage() for r in caplog.records if "error handling" in r.getMessage()]
+    assert safety_net == []
+    assert all(math.isfinite(v) for v in server.sim.plant.eta) and server.steps == rounds // 10
+    assert server.rejections > rounds // 20  # the rules did reject plenty
+
+
+def test_structured_hostile_messages_are_handled_by_validation_not_by_the_safety_net(server, caplog):
+    """Every handled message type with random, extreme, NaN and infinite fields: each one is either
+    handled or rejected by an explicit rule; the dispatcher's catch-all must never be what stops it."""
+    _structured_fuzz(server, caplog, 3000, seed=11)
+
+
+@pytest.mark.slow
+def test_structured_hostile_messages_soak(caplog):
+    srv = make_server(seed=2)
+    try:
+        _structured_fuzz(srv, caplog, 60_000, seed=12)
+    finally:
+        srv.close()
+
+
 def test_bad_input_never_crashes_and_the_vehicle_keeps_flying(server):
     c = _fuzz(server, np.random.default_rng(1), 400)
     t_before = server.now
