@@ -473,6 +473,31 @@ def test_mission_upload_goes_to_the_autopilot_and_set_current(server):
     assert c.ack(224).result == mavlink2.MAV_RESULT_DENIED
 
 
+def test_auto_mission_over_mavlink_reports_items_reached(server):
+    c = Client(server)
+    lat, lon, _ = server.sim.home
+    wps = [(lat, lon, 0.0), (lat + 0.0003, lon, -3.0), (lat + 0.0003, lon + 0.0003, -4.0)]  # 0 = home
+    c.send(mavlink2.MAVLink_mission_count_message(1, 1, len(wps), 0))
+    for seq, (la, lo, alt) in enumerate(wps):
+        c.send(mavlink2.MAVLink_mission_item_int_message(1, 1, seq, 6, 16, 0, 1, 0, 4.0, 0, 0, int(la * 1e7),
+                                                          int(lo * 1e7), alt, 0))
+    assert c.drain("MISSION_ACK")[-1].type == 0
+    c.heartbeat()
+    c.command(400, 1)
+    c.command(mavlink2.MAV_CMD_MISSION_START)
+    assert int(server.autopilot.mode) == 3
+    reached = []
+    for k in range(6000):  # up to 120 s
+        if k % 50 == 0:
+            c.heartbeat()
+        c.step()
+        reached += [m.seq for m in c.drain("MISSION_ITEM_REACHED")]
+        if 2 in reached:
+            break
+    assert reached[:2] == [1, 2], reached
+    assert c.drain("MISSION_CURRENT")[-1].seq >= 2
+
+
 # --- signing -------------------------------------------------------------------------------------------
 def test_signing_rejects_unsigned_commands_and_setup_signing_rotates_the_key():
     key, new_key = bytes(range(32)), bytes(range(32, 64))
