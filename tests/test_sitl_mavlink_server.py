@@ -495,7 +495,7 @@ def test_auto_mission_over_mavlink_reports_items_reached(server):
         if 2 in reached:
             break
     assert reached[:2] == [1, 2], reached
-    assert c.drain("MISSION_CURRENT")[-1].seq >= 2
+    assert [m.seq for m in c.drain("MISSION_CURRENT")][-1] == 2  # never past the last item
 
 
 # --- signing -------------------------------------------------------------------------------------------

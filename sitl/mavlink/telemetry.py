@@ -209,8 +209,9 @@ class TelemetryBuilder:
             state = mavlink2.MISSION_STATE_ACTIVE
         else:
             state = mavlink2.MISSION_STATE_NOT_STARTED
-        return mavlink2.MAVLink_mission_current_message(_clamp_int(st.mission_current, 0, 65535),
-                                                        _clamp_int(total, 0, 65535), state, 0)
+        seq = min(int(st.mission_current), max(total - 1, 0))  # always a valid item index, as ArduPilot reports
+        return mavlink2.MAVLink_mission_current_message(_clamp_int(seq, 0, 65535), _clamp_int(total, 0, 65535),
+                                                        state, 0)
 
     def nav_controller_output(self):
         st = self.status()
