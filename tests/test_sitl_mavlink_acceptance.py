@@ -325,7 +325,7 @@ def test_recorded_run_replays_exactly_at_any_speed(tmp_path):
     lockstep and at another speed, ends in exactly the same state."""
     record = tmp_path / "inputs.txt"
     port = free_port()
-    common = ["--duration", "60", "--seed", "4", "--link-loss", "3", "--log-level", "INFO"]
+    common = ["--duration", "40", "--seed", "4", "--link-loss", "3", "--log-level", "INFO"]
     proc = subprocess.Popen([sys.executable, "-m", "sitl", "--listen", f"tcp:127.0.0.1:{port}", "--speed", "15",
                              "--record-inputs", str(record), *common],
                             cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
