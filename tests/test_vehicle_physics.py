@@ -36,6 +36,19 @@ def test_remus100_parameters_follow_fossen(remus):
     assert remus.max_rpm == 1525.0
     assert remus.max_fin_rad == pytest.approx(math.radians(15.0))
     assert remus.rudder_time_constant_s == 0.1 and remus.rpm_time_constant_s == 1.0
+    # every other number as in Fossen's current remus100.py (PythonVehicleSimulator)
+    fossen = dict(rho_kg_m3=1026.0, g_m_s2=9.81, wetted_area_fraction=0.7, axial_drag_coefficient=0.42,
+                  oswald_efficiency=0.7, added_mass_roll_ratio=0.3,
+                  munk_moments=False, surge_time_constant_s=20.0, sway_time_constant_s=20.0,
+                  heave_time_constant_s=20.0, roll_damping_ratio=0.3, pitch_damping_ratio=0.8,
+                  yaw_time_constant_s=1.0, high_speed_decay_s_m=3.0, prop_diameter_m=0.14, thrust_deduction=0.1,
+                  advance_speed_ratio=0.944, advance_ratio_max=0.6632, kt_0=0.4566, kq_0=0.07, kt_max=0.1798,
+                  kq_max=0.0312, prop_roll_moment_scale=0.1, rudder_lift_coefficient=0.5,
+                  stern_lift_coefficient=0.7, rudder_area_m2=2 * 0.00665, stern_area_m2=2 * 0.00665,
+                  rudder_x_m=-0.8, stern_x_m=-0.8, stern_time_constant_s=0.1)
+    assert {k: getattr(remus, k) for k in fossen} == pytest.approx(fossen)
+    assert remus.max_rudder_rad == remus.max_stern_rad
+    assert (remus.cg_m, remus.cb_m) == ((0.0, 0.0, 0.02), (0.0, 0.0, 0.0))   # r_bg, r_bb
     model = VehicleModel(remus)
     # Property I: M = M^T > 0
     assert np.allclose(model.M, model.M.T)
