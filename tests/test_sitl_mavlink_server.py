@@ -327,6 +327,10 @@ def test_udpin_endpoint_gives_each_peer_its_own_link():
         for p in peers:
             msgs = mavlink2.MAVLink(None).parse_buffer(p.recv(65536)) or []
             assert msgs and msgs[0].get_srcSystem() == 1
+        udp = srv.transports[0]
+        udp.last_heard[next(iter(udp.last_heard))] -= 1000.0  # one peer went silent long ago
+        srv.service()
+        assert len(srv.links) == 1
     finally:
         srv.close()
         for p in peers:

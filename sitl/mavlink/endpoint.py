@@ -31,6 +31,7 @@ RECV_SIZE = 65536
 TCP_TX_BUFFER_LIMIT = 1 << 20  # a TCP client that does not read: drop new frames past 1 MiB queued
 RECONNECT_INTERVAL_S = 1.0
 UDP_PEER_LIMIT = 32
+UDP_PEER_TIMEOUT_S = 30.0  # wall seconds without a datagram before a udpin peer is forgotten
 INSTANCE_PORT_STRIDE = 10  # --instance N adds 10*N to every port (ArduPilot's -I)
 
 LISTEN_KINDS = {"tcp": "tcpin", "tcpin": "tcpin", "udpin": "udpin", "udp": "udpin"}
@@ -315,7 +316,18 @@ class UdpServer(_DatagramTransport):
     def open(self) -> None:
         self._bind(self.spec.host, self.spec.port)
         self.by_addr: dict[tuple, Link] = {}
+        self.last_heard: dict[tuple, float] = {}
         log.info("listening on udp %s:%d", self.spec.host, self.spec.port)
+
+    def service(self, wall: float) -> None:
+        """Forget peers silent for UDP_PEER_TIMEOUT_S (a restarted GCS comes back from a new port)."""
+        for addr, heard in list(self.last_heard.items()):
+            if wall - heard > UDP_PEER_TIMEOUT_S:
+                link = self.by_addr.pop(addr)
+                del self.last_heard[addr]
+                link.closed = True
+                self.links.remove(link)
+                log.info("udp peer %s:%d silent for %.0f s: forgotten", addr[0], addr[1], UDP_PEER_TIMEOUT_S)
 
     def on_readable(self, key, now: float, deliver) -> None:
         for data, addr in self._datagrams():
@@ -328,6 +340,7 @@ class UdpServer(_DatagramTransport):
                 self.by_addr[addr] = link
                 self.links.append(link)
                 log.info("udp peer %s:%d", *addr[:2])
+            self.last_heard[addr] = time.monotonic()
             deliver(link, data)
 
 
