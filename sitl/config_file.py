@@ -15,6 +15,9 @@ from typing import Any
 
 from protocols.errors import InputError
 from protocols.mission_config import parse_toml_document
+from protocols.route import printable
+
+MAX_SHOWN_PATH_CHARS = 300
 
 _REQUIRED = object()
 
@@ -40,13 +43,14 @@ def resolve_config_path(name_or_path: str, folder: str, kind: str) -> Path:
 def read_toml(path: str | Path) -> "ConfigTable":
     """Parse a TOML file into a root ``ConfigTable``; missing file or bad syntax -> InputError."""
     path = Path(path)
+    source = printable(str(path), MAX_SHOWN_PATH_CHARS)        # a newline in a file name stays escaped
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise InputError(str(path), None, None, "file not found") from None
+        raise InputError(source, None, None, "file not found") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(str(path), None, None, f"cannot read file ({exc.__class__.__name__})") from None
-    return parse_toml_text(text, str(path))
+        raise InputError(source, None, None, f"cannot read file ({exc.__class__.__name__})") from None
+    return parse_toml_text(text, source)
 
 
 def parse_toml_text(text: str, source: str) -> "ConfigTable":
@@ -68,7 +72,8 @@ class ConfigTable:
 
     # -- locating keys in the text ------------------------------------------------------------------
     def _field(self, key: str) -> str:
-        return ".".join(self.path + (key,))
+        """The dotted key as error messages show it (control characters in quoted keys escaped)."""
+        return ".".join(printable(name) for name in self.path + (key,))
 
     def _table_span(self) -> tuple[int, int]:
         """0-based [start, end) line range of this table's own body in the file."""
@@ -108,8 +113,8 @@ class ConfigTable:
         return self.line_of(None)
 
     def error(self, key: str | None, rule: str) -> InputError:
-        return InputError(self.source, self.line_of(key), self._field(key) if key else ".".join(self.path) or None,
-                          rule)
+        return InputError(self.source, self.line_of(key),
+                          self._field(key) if key else ".".join(map(printable, self.path)) or None, rule)
 
     # -- typed getters ------------------------------------------------------------------------------
     def has(self, key: str) -> bool:
@@ -155,8 +160,10 @@ class ConfigTable:
             return value
         if not isinstance(value, str):
             raise self.error(key, f"must be a string, got {type(value).__name__}")
+        if not value.isprintable():          # names and paths end up in one-line logs and messages
+            raise self.error(key, f"'{printable(value)}' contains control characters (line breaks, tabs...)")
         if choices is not None and value not in choices:
-            raise self.error(key, f"must be one of {', '.join(choices)}; got '{value}'")
+            raise self.error(key, f"must be one of {', '.join(choices)}; got '{printable(value)}'")
         return value
 
     def boolean(self, key: str, default: Any = _REQUIRED) -> bool:

@@ -165,6 +165,9 @@ BAD = [  # (replace this, with that, expected field, words in the rule)
     ("seed = 5", "seed = 5\n[origin]\nlat_deg = 95.0\nlon_deg = 0.0", "origin.lat_deg", "<= 90"),
     ("seed = 5", "seed = 5\nvehicle = \"nautilus\"", "vehicle", "no such vehicle; built-in vehicles: remus100"),
     ("seed = 5", "seed = 5\nvehicle = \"boats/missing.toml\"", "vehicle", "not found"),
+    ("name = \"custom\"", "name = \"cus\\ntom\"", "name", "'cus\\ntom' contains control characters"),
+    ("direction_deg = 45.0", "direction_deg = 45.0\n\"spe\\ned\" = 3", "current.spe\\ned", "unknown key"),
+    ("kind = \"flat\"", "kind = \"" + "r" * 3000 + "\"", "seabed.kind", "got 'rrrr"),
 ]
 
 
@@ -175,7 +178,7 @@ def test_bad_scenario_is_one_line_naming_file_line_field_and_rule(tmp_path, old,
     with pytest.raises(InputError) as info:
         load_scenario(path)
     message = str(info.value)
-    assert "\n" not in message and message.startswith(path) and rule in message
+    assert message.isprintable() and len(message) < len(path) + 200 and message.startswith(path) and rule in message
     assert info.value.line is not None
     if field:
         assert f"field '{field}'" in message
