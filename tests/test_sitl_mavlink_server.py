@@ -502,6 +502,41 @@ def test_auto_mission_over_mavlink_reports_items_reached(server):
     assert [m.seq for m in c.drain("MISSION_CURRENT")][-1] == 2  # never past the last item
 
 
+def test_mission_upload_completes_over_a_lossy_duplicating_link(server, monkeypatch):
+    """25 % loss and 10 % duplication both ways: the server's re-requests (and the client restarting when
+    the final ACK is lost) still get the whole mission across, exactly."""
+    from sitl.mavlink import mission_service
+
+    monkeypatch.setattr(mission_service, "ITEM_RETRY_S", 0.02)  # wall-clock timers, shortened for the test
+    server.sim.params.set("SIM_LINK_LOSS", 25.0)
+    server.sim.params.set("SIM_LINK_DUP", 10.0)
+    c = Client(server)
+    lat, lon, _ = server.sim.home
+    items = [mavlink2.MAVLink_mission_item_int_message(1, 1, k, 6, 16, 0, 1, 0, 2.0, 0, 0,
+                                                        int((lat + 1e-4 * k) * 1e7), int(lon * 1e7), -2.0 - k, 0)
+             for k in range(8)]
+    accepted = False
+    for _attempt in range(40):
+        c.send(mavlink2.MAVLink_mission_count_message(1, 1, len(items), 0))
+        for _ in range(200):
+            c.step()
+            time.sleep(0.001)
+            for m in c.drain():
+                if m.get_type() == "MISSION_REQUEST_INT":
+                    c.send(items[m.seq])
+                elif m.get_type() == "MISSION_ACK" and m.type == 0:
+                    accepted = True
+            if accepted:
+                break
+        if accepted:
+            break
+    assert accepted
+    stored = server.missions.stores[0]
+    assert [(it.seq, it.x, it.z) for it in stored] == [(m.seq, m.x, m.z) for m in items]
+    tx, rx = c.link.fault_stats()
+    assert tx.lost > 0 and rx.lost > 0 and rx.duplicated + tx.duplicated > 0
+
+
 # --- signing -------------------------------------------------------------------------------------------
 def test_signing_rejects_unsigned_commands_and_setup_signing_rotates_the_key():
     key, new_key = bytes(range(32)), bytes(range(32, 64))
