@@ -127,6 +127,7 @@ def test_set_mission_current_jumps_and_restarts():
     ([HOME_ITEM, wp(1, 1.0, 1.0, 1.0, frame=MAV_FRAME_MISSION)], "frame", MAV_RESULT_UNSUPPORTED),
     ([HOME_ITEM, wp(1, 1.0, 1.0, 500.0)], "envelope", None),
     ([HOME_ITEM, wp(1, math.nan, 1.0, 1.0)], "non-finite", None),
+    ([HOME_ITEM, wp(1, 1.0, 1.0, 1.0, hold=math.inf)], "non-finite", None),
     ([HOME_ITEM, wp(1, 95.0, 1.0, -1.0, frame=MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)], "lat/lon", None),
 ])
 def test_bad_missions_are_rejected_whole_with_a_reason(items, words, result):
@@ -174,3 +175,14 @@ def test_loiter_commands():
     assert ap.mission_current == 2 and "Mission complete" not in texts(sim)   # loiters forever
     late = rows[:, 0] > rows[0, 0] + 90.0
     assert np.hypot(rows[late, 1] - 30.0, rows[late, 2] - 60.0).max() < 2 * sim.params.get("LOIT_RADIUS") + 8.0
+
+
+def test_nan_params_mean_defaults_as_mavlink_allows():
+    """QGC-style planners send NaN for a waypoint's yaw (param4) and other params left at their default."""
+    sim = make_sim()
+    ap = sim.autopilot
+    item = MissionItem(1, MAV_FRAME_LOCAL_NED, MAV_CMD_NAV_WAYPOINT, math.nan, math.nan, math.nan, math.nan,
+                       10.0, 0.0, 2.0)
+    r = ap.set_mission([HOME_ITEM, item])
+    assert r.accepted, r.reason
+    assert ap.mission[1] is item                       # what was uploaded is what a download returns

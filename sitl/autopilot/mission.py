@@ -19,6 +19,7 @@ torpedo orbit forever. Depth follows a straight ramp from the previous waypoint 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Callable
@@ -82,6 +83,15 @@ class NavDemand:
     xtrack: float = 0.0
 
 
+def _nan_params_to_defaults(item: MissionItem) -> MissionItem:
+    """param1-4 sent as NaN mean 'use the default', which is 0 for every command flown here."""
+    if all(math.isfinite(v) for v in (item.param1, item.param2, item.param3, item.param4)):
+        return item
+    clean = {f: (0.0 if math.isnan(getattr(item, f)) else getattr(item, f))
+             for f in ("param1", "param2", "param3", "param4")}
+    return dataclasses.replace(item, **clean)
+
+
 def convert_items(items: list[MissionItem], home: tuple[float, float, float], depth_limit: float
                   ) -> list[NavStep] | CommandResult:
     """Validate an uploaded mission and convert it to NavSteps (index 0, home, is kept but never flown)."""
@@ -89,9 +99,12 @@ def convert_items(items: list[MissionItem], home: tuple[float, float, float], de
     for i, it in enumerate(items):
         if it.seq != i:
             return CommandResult.denied(f"item {i} has seq {it.seq}; items must be numbered 0..n-1")
-        values = (it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z)
-        if not all(math.isfinite(v) for v in values[:4]) or not all(math.isfinite(v) for v in values[4:]):
+        # MAVLink lets a tool send NaN for a parameter it leaves at its default (NAV_WAYPOINT's yaw, param4,
+        # is NaN from QGC-style planners); infinities, and a non-finite position, are never valid.
+        params = (it.param1, it.param2, it.param3, it.param4)
+        if any(math.isinf(v) for v in params) or not all(math.isfinite(v) for v in (it.x, it.y, it.z)):
             return CommandResult.denied(f"item {i}: non-finite field")
+        it = _nan_params_to_defaults(it)
         if i == 0:
             steps.append(NavStep(0, it.command))
             continue
