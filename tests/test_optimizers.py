@@ -152,3 +152,23 @@ def test_auto_compresses_unseen_routes_well():
         auto = compress(r, "auto", time_limit=0.3)
         everything = r.n * 5e-4
         assert auto.objective <= local.objective < everything
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    n=st.integers(min_value=4, max_value=40),
+    seed=st.integers(min_value=0, max_value=2**31 - 1),
+    method=st.sampled_from(METHODS),
+)
+def test_property_any_method_on_any_small_route_gives_a_valid_subset(n, seed, method):
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.uniform(0.2, 4.0, n))
+    xyz = np.cumsum(rng.normal(0, 1.0, (n, 3)), axis=0)
+    yaw = np.cumsum(rng.normal(0, 20.0, n))
+    r = route_from_arrays(t, xyz[:, 0], xyz[:, 1], 50.0 + xyz[:, 2], yaw)  # depth stays positive
+    result = compress(r, method, seed=seed % 1000, budget=120, time_limit=0.5)
+    assert_valid(result, n)
+    assert result.evaluations <= 120
+    problem = CompressionProblem.from_route(r)
+    exact = problem.objective_unbudgeted(problem.mask_from_indices(result.indices)[None])[0]
+    assert result.objective == pytest.approx(exact, rel=1e-9)
