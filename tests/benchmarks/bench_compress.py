@@ -48,6 +48,20 @@ TABLE2_METHODS = ("sma", "afsa", "pso", "ccs", "isma", "greedy", "local", "auto"
 NP_SWEEP = (120, 160, 200, 240)
 DELTA_SWEEP = (20, 25, 30, 35)
 REFERENCE_FACTOR = 100  # the long run gets this many times auto's time
+NOTES = """## Notes
+
+- The paper's numbers come from its own 215-point route in Matlab; ours from the shipped built-in route,
+  so only the shape of Table 2 compares, not the digits. Our seconds are wall time in numpy on the
+  machine above (see its load average).
+- All five metaheuristics share one decoding (``companion/compress/encoding.py``: K from component 0,
+  random keys for the interior rows) and the same evaluation budget. In our runs they stop far above the K
+  that the deterministic searches find: with 213 key dimensions and fitness
+  differences of ~1e-3, SMA's p = tanh|S - DF| (eq. 20) is ~0.001, so the contraction vc x (eq. 23)
+  dominates the approach move (eq. 19) in SMA and iSMA alike, and the PV of the compact models
+  (eqs. 30-31, Np = 200) moves by 1/Np per comparison.
+- greedy / local / auto search the exact objective from a deterministic start (auto adds a seeded
+  iterated local search); their evaluation counts include every windowed candidate.
+"""
 
 
 def machine() -> dict:
@@ -251,6 +265,7 @@ def report(info, args, thr, t2, np_sweep, delta_sweep, autos, seeds, budget) -> 
             L.append(f"{r['route']}: auto took {r['auto_seconds']:.2f} s (target <= 10 s), K = {r['K']}, "
                      f"Phi = {r['auto_phi']:.6f}.")
         L.append("")
+    L.append(NOTES)
     return "\n".join(L) + "\n"
 
 
