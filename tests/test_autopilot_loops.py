@@ -13,6 +13,17 @@ from tests.test_autopilot_support import (
 )
 
 STEP_AT = 5.0
+# "no sustained oscillation": over the last 10 s the fins stay still (a fin limit cycle or chatter shows here
+# even when the hull filters it out of the heading and depth) and pitch is steady
+FIN_PTP_MAX = 0.002          # rad (~0.1 deg); a settled loop moves its fins ~1e-4 rad
+PITCH_PTP_MAX = 0.1          # deg
+
+
+def _assert_quiet(rows, seconds=10.0):
+    last = rows[:, 0] > rows[-1, 0] - seconds
+    assert np.ptp(rows[last, 8]) < FIN_PTP_MAX, "rudder still moving"
+    assert np.ptp(rows[last, 9]) < FIN_PTP_MAX, "stern planes still moving"
+    assert np.ptp(np.degrees(rows[last, 5])) < PITCH_PTP_MAX, "pitch still oscillating"
 
 
 def _depth_heading_step(yaw_deg_after: float, depth_after: float, speed: float = 1.5, seconds: float = 60.0):
@@ -36,6 +47,7 @@ def test_heading_step_settles(step_deg, settle_s):
     assert np.ptp(psi[last]) < 0.3                       # no sustained oscillation
     assert abs(psi[-1] - step_deg) < 0.5
     assert np.abs(rows[:, 3] - 10.0).max() < 0.5         # depth held through the turn
+    _assert_quiet(rows)
 
 
 def test_depth_step_settles():
@@ -44,9 +56,10 @@ def test_depth_step_settles():
     assert z[t >= STEP_AT].max() - 12.0 < 0.2            # overshoot < 10 % of 2 m
     assert settling(t, z, 12.0, STEP_AT, band=0.1) < 20.0
     last = t > t[-1] - 10.0
-    assert np.ptp(z[last]) < 0.03
+    assert np.ptp(z[last]) < 0.015
     assert abs(z[-1] - 12.0) < 0.05
     assert np.abs(np.degrees(rows[:, 6])).max() < 1.0     # heading held through the dive
+    _assert_quiet(rows)
 
 
 def test_surge_step_settles():
@@ -64,6 +77,8 @@ def test_surge_step_settles():
     last = t > t[-1] - 10.0
     assert np.ptp(u[last]) < 0.02
     assert abs(u[-1] - 1.0) < 0.02
+    assert np.ptp(rows[last, 10]) < 10.0                   # rpm steady (feed-forward ~610 rpm at 1 m/s)
+    _assert_quiet(rows)
 
 
 def test_loops_hold_under_sensor_noise():

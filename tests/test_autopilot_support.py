@@ -62,10 +62,11 @@ def send_local(sim: Simulator, mask: int, *, x=0.0, y=0.0, z=0.0, vx=0.0, vy=0.0
 
 def fly(sim: Simulator, seconds: float, send=None, every: float = 0.5) -> np.ndarray:
     """Run ``seconds``, calling ``send(sim)`` every ``every`` s (a companion's setpoint beat); returns rows
-    t, x, y, z, phi, theta, psi (continuous), u (true state after each step)."""
+    t, x, y, z, phi, theta, psi (continuous), u (true state after each step), then the plant's actuator
+    state rudder, stern (rad), rpm."""
     n = int(round(seconds / sim.dt))
     k_send = max(1, int(round(every / sim.dt)))
-    rows = np.empty((n, 8))
+    rows = np.empty((n, 11))
     for i in range(n):
         if send is not None and i % k_send == 0:
             r = send(sim)
@@ -75,6 +76,7 @@ def fly(sim: Simulator, seconds: float, send=None, every: float = 0.5) -> np.nda
         rows[i, 0] = p.t
         rows[i, 1:7] = p.eta
         rows[i, 7] = p.nu[0]
+        rows[i, 8:11] = p.actuators
     return rows
 
 
