@@ -162,9 +162,10 @@ def _texts(sim):
     return [text for _, text in sim.autopilot.drain_statustext()]
 
 
-def test_position_target_expires_after_3_s_and_the_vehicle_holds():
+def test_velocity_target_expires_after_3_s_and_the_vehicle_holds_where_it_was():
     sim = guided_sim(z=5.0, u=1.5)
-    send_local(sim, VELOCITY_MASK, vx=0.0, vy=1.5)
+    fly(sim, 15.0, lambda s: send_local(s, VELOCITY_MASK, vx=0.0, vy=1.5))   # run east, ~25 m from entry
+    assert send_local(sim, VELOCITY_MASK, vx=0.0, vy=1.5).accepted            # the last setpoint
     _texts(sim)
     fly(sim, 2.9)
     assert sim.autopilot.status().guided_kind == "velocity"
@@ -172,13 +173,26 @@ def test_position_target_expires_after_3_s_and_the_vehicle_holds():
     st = sim.autopilot.status()
     assert st.guided_kind == "hold" and st.failsafe.target_timeout
     assert "GUIDED target timeout: holding" in _texts(sim)
-    x0, y0 = sim.plant.eta[:2]
+    radius = sim.params.get("LOIT_RADIUS")
+    x0, y0, psi0 = sim.plant.eta[0], sim.plant.eta[1], sim.plant.eta[5]
+    # the hold is an orbit through the point where the target expired, centred one radius to starboard
+    xc, yc = x0 + radius * math.cos(psi0 + math.pi / 2), y0 + radius * math.sin(psi0 + math.pi / 2)
     rows = fly(sim, 90.0)
-    d = np.hypot(rows[:, 1] - x0, rows[:, 2] - y0)
-    assert d[rows[:, 0] > rows[0, 0] + 60.0].max() < sim.params.get("LOIT_RADIUS") * 2 + 5.0    # stays near
+    late = rows[:, 0] > rows[0, 0] + 30.0
+    assert np.abs(np.hypot(rows[late, 1] - xc, rows[late, 2] - yc) - radius).max() < 3.0
     assert np.abs(rows[:, 3] - 5.0).max() < 0.5                   # at the depth it had
     assert send_local(sim, VELOCITY_MASK, vx=1.0).accepted        # a new target resumes
     assert not sim.autopilot.status().failsafe.target_timeout
+
+
+def test_position_target_expires_after_3_s_by_default():
+    sim = guided_sim(z=5.0, u=1.5)
+    assert send_local(sim, POSITION_MASK, x=200.0, y=0.0, z=5.0).accepted
+    fly(sim, 2.9)
+    assert sim.autopilot.status().guided_kind == "position"
+    fly(sim, 0.2)
+    assert sim.autopilot.status().guided_kind == "hold"
+    assert "GUIDED target timeout: holding" in _texts(sim)
 
 
 def test_attitude_target_expires_after_1_s():
