@@ -162,6 +162,67 @@ def test_sr0_stream_rate_parameters(server):
     assert late.drain() == [] and late.link not in server.links
 
 
+# ArduSub's SR0 defaults (GCS_MAVLink_Parameters.cpp, APM_BUILD_ArduSub), Hz, per streamed message
+ARDUSUB_DEFAULT_HZ = {
+    "HEARTBEAT": 1, "SCALED_PRESSURE2": 2, "SYS_STATUS": 2, "MISSION_CURRENT": 2, "NAV_CONTROLLER_OUTPUT": 2,
+    "SERVO_OUTPUT_RAW": 2, "GLOBAL_POSITION_INT": 3, "LOCAL_POSITION_NED": 3, "ATTITUDE": 10, "VFR_HUD": 10,
+    "SYSTEM_TIME": 3,
+}
+
+
+def _counts(c: Client, seconds: float) -> dict[str, int]:
+    c.drain()
+    c.step(round(seconds / c.server.sim.dt))
+    kinds = [m.get_type() for m in c.drain()]
+    return {k: kinds.count(k) for k in set(kinds)}
+
+
+def test_default_streams_run_at_ardusub_rates_and_each_rate_can_be_changed(server):
+    c = Client(server)
+    counts = _counts(c, 10.0)
+    assert {k: counts.get(k, 0) for k in ARDUSUB_DEFAULT_HZ} == {k: 10 * hz for k, hz in ARDUSUB_DEFAULT_HZ.items()}
+    assert "POSITION_TARGET_LOCAL_NED" not in counts  # no GUIDED target yet
+    # REQUEST_DATA_STREAM ALL at 5 Hz moves every group, HEARTBEAT stays at 1 Hz
+    c.send(mavlink2.MAVLink_request_data_stream_message(1, 1, mavlink2.MAV_DATA_STREAM_ALL, 5, 1))
+    counts = _counts(c, 2.0)
+    assert {k: counts.get(k, 0) for k in ARDUSUB_DEFAULT_HZ} == {k: 2 if k == "HEARTBEAT" else 10
+                                                                 for k in ARDUSUB_DEFAULT_HZ}
+    # SET_MESSAGE_INTERVAL per message: faster, off, back to the group rate; and a message no group streams
+    c.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_SCALED_PRESSURE2, 100_000)
+    c.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_VFR_HUD, -1)
+    c.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 500_000)
+    assert [a.result for a in c.drain("COMMAND_ACK")] == [0, 0, 0]
+    counts = _counts(c, 2.0)
+    assert (counts.get("SCALED_PRESSURE2"), counts.get("VFR_HUD", 0), counts.get("EXTENDED_SYS_STATE")) == (20, 0, 4)
+    c.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_VFR_HUD, 0)
+    assert _counts(c, 2.0).get("VFR_HUD") == 10  # the group's REQUEST_DATA_STREAM rate again
+
+
+def test_telemetry_units_and_frames_are_ardusubs(server):
+    """Depth, pressure, heading and altitude agree across messages in ArduSub's units."""
+    c = Client(server)
+    c.step(100)
+    s, (lat0, lon0, alt0) = server.sim.sensors, server.sim.home
+    assert s.depth_m > 1.0  # the default scenario starts submerged: a sign error shows
+    msgs = {m.get_type(): m for m in c.drain()}  # the last of each kind, all built at the final step
+    gpi, hud, press, att = msgs["GLOBAL_POSITION_INT"], msgs["VFR_HUD"], msgs["SCALED_PRESSURE2"], msgs["ATTITUDE"]
+    # GLOBAL_POSITION_INT: alt AMSL mm = home alt - depth, relative_alt mm = -depth, hdg cdeg
+    assert gpi.relative_alt == pytest.approx(-s.nav_z * 1000.0, abs=1)
+    assert gpi.alt == pytest.approx((alt0 - s.nav_z) * 1000.0, abs=1) and gpi.relative_alt < 0
+    assert abs(gpi.lat - lat0 * 1e7) < 1e4 and abs(gpi.lon - lon0 * 1e7) < 1e4  # within ~100 m of home
+    yaw_deg = math.degrees(att.yaw) % 360.0
+    assert 0 <= gpi.hdg < 36000 and abs((gpi.hdg / 100.0 - yaw_deg + 180.0) % 360.0 - 180.0) < 0.05
+    # VFR_HUD: alt m = -depth (home at the surface), heading whole degrees
+    assert hud.alt == pytest.approx(alt0 - s.depth_m, abs=1e-3)
+    assert abs((hud.heading - yaw_deg + 180.0) % 360.0 - 180.0) <= 0.5
+    # SCALED_PRESSURE2 (ArduSub's depth sensor): hPa, surface 1013.25 hPa plus rho*g*depth
+    assert press.press_abs == pytest.approx(s.pressure_pa / 100.0, rel=1e-6)
+    depth_from_pressure = (press.press_abs * 100.0 - 101325.0) / (1025.0 * 9.80665)
+    assert depth_from_pressure == pytest.approx(s.depth_m, rel=0.03)
+    # ATTITUDE: radians, yaw in (-pi, pi]; LOCAL_POSITION_NED z = depth (positive down)
+    assert -math.pi <= att.yaw <= math.pi and msgs["LOCAL_POSITION_NED"].z == pytest.approx(s.nav_z, abs=1e-4)
+
+
 def test_long_statustext_goes_out_in_chunks(server):
     c = Client(server)
     c.send(mavlink2.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 0b110111111000, 1, 2, 3, 0, 0, 0,
