@@ -54,6 +54,19 @@ def test_gcs_failsafe_needs_a_first_heartbeat_its_timeout_and_the_right_station(
     assert sim.autopilot.status().failsafe.gcs and not sim.autopilot.armed   # default action: disarm
 
 
+def test_gcs_failsafe_acts_only_while_armed_as_ardusub():
+    """ArduSub failsafe_gcs_check: 'do nothing ... if the motors are disarmed'; arming later with the station
+    still silent triggers it at once."""
+    sim = make_sim(params={"FS_GCS_ENABLE": 4})
+    fly(sim, 2.0, beat(), every=0.5)
+    fly(sim, 8.0)                                               # silent for 8 s > 5 s, but disarmed
+    ap = sim.autopilot
+    assert not ap.status().failsafe.gcs and ap.mode == SubMode.MANUAL
+    armed_in(sim, SubMode.GUIDED)
+    fly(sim, 0.1)
+    assert ap.status().failsafe.gcs and ap.mode == SubMode.SURFACE
+
+
 def _dive_in_manual_until_failsafe(sim, limit_s=40.0):
     while sim.time_s < limit_s and sim.autopilot.mode == SubMode.MANUAL:
         fly(sim, 0.5, lambda s: s.autopilot.manual_control(s.time_s, 1000, 0, 0, 0))   # full ahead, stick down
@@ -99,9 +112,20 @@ def test_leak_surfaces_and_warn_only_does_not():
 
 def test_crash_check_seabed_contact_disarms():
     sim = armed_in(make_sim(z=8.0, u=1.5, seabed_depth=12.0), SubMode.GUIDED)
-    fly(sim, 40.0, lambda s: send_local(s, DEPTH_MASK, z=14.0, yaw=0.0) if s.autopilot.armed else None)
     ap = sim.autopilot
-    assert not ap.armed and ap.status().failsafe.crash
+    contact_t = disarm_t = None
+    for k in range(2000):                                      # dive at the seabed until disarmed (40 s max)
+        if k % 25 == 0 and ap.armed:
+            send_local(sim, DEPTH_MASK, z=14.0, yaw=0.0)
+        sim.step()
+        if contact_t is None and sim.sensors.altitude_m < sim.params.get("FS_CRASH_ALT"):
+            contact_t = sim.time_s
+        if not ap.armed:
+            disarm_t = sim.time_s
+            break
+    assert contact_t is not None and disarm_t is not None
+    assert 0.45 < disarm_t - contact_t < 0.6                    # SEABED_CONTACT_S = 0.5 s of contact
+    assert ap.status().failsafe.crash
     assert "Crash: seabed contact, disarming" in texts(sim)
 
 
