@@ -3,7 +3,12 @@ method for stochastic optimization", Future Generation Computer Systems 111 (202
 Follows the authors' MATLAB code and mealpy's ``OriginalSMA``: every iteration the population is sorted,
 weights follow eq. (22) (better half '+'), and each mould either restarts at random with probability z
 (eq. 25) or, per component, approaches the best, X_b + vb (W X_A - X_B) when r < p = tanh|S - DF|
-(eqs. 19-20), else contracts, vc X (eq. 23); vb in [-a, a] (eq. 21), vc in [-b, b] (eq. 24). The new
+(eqs. 19-20), else contracts, vc X (eq. 23); vb in [-a, a] (eq. 21), vc in [-b, b] (eq. 24). X_A and X_B
+are drawn afresh for every component, as ``A = randi([1,N])`` inside the authors' per-component loop (the
+reference draws with replacement; mealpy excludes the mould itself). p is NOT normalised: tanh of the
+raw fitness gap, as in both references, so for eq. (33) values ~0.1 apart by ~1e-3 it is ~1e-3 and the
+contraction dominates (an honest consequence of the reference, not altered here). Eq. (25) restarts every
+component independently (mealpy; Li's MATLAB draws one scalar rand for the whole row). The new
 population replaces the old; the best ever is kept. Decoding: ``encoding.KeyEncoding``.
 """
 
@@ -60,11 +65,13 @@ class SMA(PopulationOptimizer):
             weight = sma_weights(per_dim, fit[order[0]], fit[order[-1]], rng, upper[:, None])  # eq. (22)
             a, b = sma_a(it, max_iter), sma_b(it, max_iter)
             prob = np.tanh(np.abs(fit - best_fit))  # eq. (20)
-            ia = rng.integers(N, size=N)
-            ib = rng.integers(N, size=N)
+            # X_A, X_B drawn per component (randi inside Li's j-loop, as in mealpy's OriginalSMA)
+            ia = rng.integers(N, size=(N, D))
+            ib = rng.integers(N, size=(N, D))
+            col = np.arange(D)[None, :]
             vb = rng.uniform(-a, a, (N, D))
             vc = rng.uniform(-b, b, (N, D))
-            approach = best_x + vb * (weight * X[ia] - X[ib])  # eq. (19)
+            approach = best_x + vb * (weight * X[ia, col] - X[ib, col])  # eq. (19)
             contract = vc * X  # eq. (23)
             new = np.where(rng.random((N, D)) < prob[:, None], approach, contract)
             restart = rng.random(N) < self.z  # eq. (25)
