@@ -51,6 +51,13 @@ def test_a_four_waypoint_mission_is_flown_and_ends_in_a_hold():
         near = np.hypot(rows[:, 1] - x, rows[:, 2] - y)
         assert near.min() < 6.0                                    # passed close to every waypoint
         assert abs(rows[near.argmin(), 3] - z) < 0.6               # at about its depth
+    # DO_CHANGE_SPEED is flown, not only announced: 1.5 m/s (WPNAV_SPEED) on leg 1, 1.8 m/s on leg 3
+    leg1 = (rows[:, 1] > 10.0) & (rows[:, 1] < 30.0) & (np.abs(rows[:, 2]) < 3.0)
+    leg3 = (rows[:, 2] > 10.0) & (rows[:, 2] < 30.0) & (rows[:, 1] > 30.0)   # ~17 m wide of the corner
+    assert abs(rows[leg1, 7].mean() - 1.5) < 0.05 and abs(rows[leg3, 7].mean() - 1.8) < 0.05
+    # depth follows the glide path from 5 m at wp 1 to 8 m at wp 3 (a ramp, not a dive to 8 m at once)
+    mid = leg3 & (np.abs(rows[:, 2] - 20.0) < 1.0)
+    assert abs(rows[mid, 3].mean() - 6.5) < 0.4
     after = rows[:, 0] > rows[0, 0] + 100.0
     assert ap.mode == SubMode.AUTO and ap.armed
     d_last = np.hypot(rows[after, 1], rows[after, 2] - 40.0)
@@ -75,6 +82,17 @@ def test_global_frames_and_depth_from_negative_alt():
     armed_in(sim, SubMode.AUTO)
     fly(sim, 60.0)
     assert "Reached command #2" in texts(sim)
+
+
+def test_acceptance_radius_param2_is_honoured():
+    sim = make_sim(z=5.0, u=1.5)
+    ap = sim.autopilot
+    ap.set_mission([HOME_ITEM, wp(1, 60.0, 0.0, 5.0, radius=15.0), wp(2, 60.0, 60.0, 5.0)])
+    armed_in(sim, SubMode.AUTO)
+    while ap.mission_last_reached != 1 and sim.time_s < 60.0:
+        sim.step()
+    assert 14.0 < math.hypot(sim.plant.eta[0] - 60.0, sim.plant.eta[1]) <= 15.0 + 0.05
+    assert ap.mission_current == 2
 
 
 def test_hold_time_keeps_the_vehicle_at_a_waypoint_before_moving_on():
