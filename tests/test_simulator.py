@@ -74,14 +74,20 @@ def test_params_file_is_loaded_at_start(tmp_path):
 
 
 def _fly_pool(seed: int) -> np.ndarray:
+    """30 s in the pool (noise, turbulence, current) on a slowly turning, diving velocity target: the course
+    turns slower than the vehicle can, so the loops work unsaturated and every autopilot state matters."""
     sim = Simulator("pool", seed=seed)
     ap = sim.autopilot
     assert ap.arm(sim.time_s).accepted and ap.set_mode(sim.time_s, SubMode.GUIDED).accepted
+    course0 = sim.sensors.yaw_rad
     out = []
     for k in range(30):
-        send_local(sim, VELOCITY_MASK, vx=math.cos(k / 10.0), vy=math.sin(k / 10.0), vz=0.05)
+        chi = course0 + k / 30.0
+        assert send_local(sim, VELOCITY_MASK, vx=math.cos(chi), vy=math.sin(chi), vz=0.05).accepted
         sim.run_for(1.0)
-        out.append(np.concatenate([sim.plant.eta, sim.plant.nu, sim.plant.actuators]))
+        st = ap.status()
+        out.append(np.concatenate([sim.plant.eta, sim.plant.nu, sim.plant.actuators, st.servo_pwm,
+                                   [st.target_heading, st.target_depth, st.target_surge, st.nav_pitch]]))
     return np.array(out)
 
 
