@@ -203,6 +203,7 @@ def test_mavproxy_connects_fetches_params_and_lists_mission(start_sitl, tmp_path
     lines.append(buf)
     out = "\n".join(lines)
     assert "Detected vehicle 1:1" in out, out
+    assert "Mode MANUAL" in out, out  # MAVProxy names custom_mode 19 from its Sub table only for MAV_TYPE_SUBMARINE
     params = re.search(r"Received (\d+) parameters", out)
     assert params and int(params.group(1)) > 20, out
     assert "Requesting 3 waypoints" in out and "Saved 3 waypoints" in out, out
@@ -229,6 +230,7 @@ MAVSDK_CLIENT = textwrap.dedent("""
         time.sleep(0.1)
         pos = telemetry.position()
     att = telemetry.attitude_euler()
+    heading = telemetry.heading().heading_deg  # from GLOBAL_POSITION_INT.hdg; yaw from ATTITUDE
     armed_before = telemetry.armed()
     action.arm()
     deadline = time.monotonic() + 5
@@ -243,7 +245,7 @@ MAVSDK_CLIENT = textwrap.dedent("""
                                         -3.0 - k, 0) for k in range(3)])
     again = mission.download_mission()
     print(json.dumps({"lat": pos.latitude_deg, "lon": pos.longitude_deg, "rel_alt": pos.relative_altitude_m,
-                      "yaw": att.yaw_deg, "armed_before": armed_before, "armed_after": armed_after,
+                      "yaw": att.yaw_deg, "heading": heading, "armed_before": armed_before, "armed_after": armed_after,
                       "items": [[i.seq, i.command, i.x, i.y, i.z] for i in items],
                       "uploaded": [[i.seq, i.x, i.z] for i in again]}))
     sys.stdout.flush()
@@ -263,7 +265,8 @@ def test_mavsdk_telemetry_arm_mission_download_and_upload(start_sitl):
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["lat"] == pytest.approx(lat, abs=1e-4) and result["lon"] == pytest.approx(lon, abs=1e-4)
     assert result["rel_alt"] <= 0.5
-    assert -180.0 <= result["yaw"] <= 360.0
+    assert -180.0 <= result["yaw"] <= 180.0 and 0.0 <= result["heading"] < 360.0
+    assert abs((result["heading"] - result["yaw"] + 180.0) % 360.0 - 180.0) < 5.0  # two messages, one heading
     assert result["armed_before"] is False and result["armed_after"] is True
     assert [it[:2] for it in result["items"]] == [[0, 16], [1, 16]]
     assert result["items"][0][2] == int((lat + 0.001) * 1e7) and result["items"][1][4] == pytest.approx(-4.0)
