@@ -29,7 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_banded
+from scipy.linalg import lapack
 
 log = logging.getLogger(__name__)
 
@@ -38,6 +38,7 @@ A_K = 5e-4  # penalty per interpolation point
 POSITION_WEIGHT = 1.0  # per metre of position error
 HEADING_WEIGHT = 1.0  # per radian of heading error
 CHUNK_SUBSETS = 128  # subsets per stacked solve: larger batches run in chunks that stay in cache
+_gtsv = lapack.dgtsv  # tridiagonal solve with partial pivoting, all four channels at once
 
 
 class BudgetExhausted(Exception):
@@ -265,13 +266,11 @@ class CompressionProblem:
             upper[rr] = 0.0
             lower[rr] = 0.0
             rhs[:, rr] = slopes[use].T
-        ab = np.empty((3, N))
-        ab[0, 0] = 0.0
-        ab[0, 1:] = upper[:-1]
-        ab[1] = diag
-        ab[2, :-1] = lower[1:]
-        ab[2, -1] = 0.0
-        s = solve_banded((1, 1), ab, rhs.T, overwrite_ab=True, overwrite_b=True, check_finite=False).T
+        # LAPACK dgtsv straight (what solve_banded calls for (1, 1) bands, minus ~30 us of wrapper per call)
+        *_, s, info = _gtsv(lower[1:], diag, upper[:-1], rhs.T, 1, 1, 1, 1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"singular spline slope system (dgtsv info {info})")
+        s = s.T
         # Hermite form of each piece (eq. 16), stored (4 coefficients, 4 channels, N-1)
         coefs = np.empty((4, 4, N - 1))
         s0 = s[:, :-1]
