@@ -121,6 +121,17 @@ def test_property_decoding_always_gives_valid_subsets_of_size_k(n, seed, batch):
     assert np.all((k >= enc.k_min) & (k <= n))
 
 
+def test_decoding_keeps_the_largest_keys_and_breaks_ties_by_row():
+    enc = KeyEncoding(8)  # interior rows 1..6
+    keys = np.array([[0.2, 1.0, -0.5, 1.0, 0.9, 1.0],  # three tied at the clipped top
+                     [0.2, 1.0, -0.5, 1.0, 0.9, 1.0],
+                     [0.2, 1.0, -0.5, 1.0, 0.9, 1.0],
+                     [0.2, 1.0, -0.5, 1.0, 0.9, 1.0]])
+    masks = enc.masks_for_k(keys, np.array([2, 4, 6, 8]))
+    interior = [np.flatnonzero(m[1:-1]).tolist() for m in masks]
+    assert interior == [[], [1, 3], [1, 3, 4, 5], [0, 1, 2, 3, 4, 5]]
+
+
 def test_truncated_gaussian_stays_in_range_and_follows_the_pv():
     rng = np.random.default_rng(0)
     mu = np.full(20000, 0.3)

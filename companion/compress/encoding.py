@@ -41,11 +41,19 @@ class KeyEncoding:
     def masks_for_k(self, keys: np.ndarray, k: np.ndarray) -> np.ndarray:
         """(B, n) masks keeping, per row, the K-2 interior rows with the largest keys (B, n-2)."""
         keys = np.atleast_2d(keys)
-        order = np.argsort(-keys, axis=1, kind="stable")
-        rank = np.empty_like(order)
-        np.put_along_axis(rank, order, np.arange(keys.shape[1])[None, :], axis=1)
-        masks = np.ones((keys.shape[0], self.n), dtype=bool)
-        masks[:, 1:-1] = rank < (np.asarray(k) - 2)[:, None]
+        B, D = keys.shape
+        take = np.clip(np.asarray(k) - 2, 0, D)  # interior rows kept per subset
+        masks = np.ones((B, self.n), dtype=bool)
+        # threshold = the take-th largest key of each row (one sort, no argsort): keys above it are kept,
+        # and of the keys equal to it (clipped +-1 often tie) the first ones by row, as a stable ranking would
+        desc = np.sort(keys, axis=1)[:, ::-1]
+        threshold = desc[np.arange(B), np.maximum(take - 1, 0)]
+        above = keys > threshold[:, None]
+        tied = keys == threshold[:, None]
+        room = take - above.sum(axis=1)
+        inner = above | (tied & (np.cumsum(tied, axis=1) <= room[:, None]))
+        inner[take == 0] = False
+        masks[:, 1:-1] = inner
         return masks
 
     def masks(self, X: np.ndarray) -> np.ndarray:
