@@ -359,6 +359,22 @@ def test_recorded_run_replays_exactly_at_any_speed(tmp_path):
     assert math.hypot(x, y) > 10.0  # the recorded run really flew
 
 
+def test_cli_busy_udp_port_is_a_one_line_error_naming_the_endpoint():
+    """A second SITL on the same udpin port must not share it silently (SO_REUSEADDR on UDP allows that)."""
+    holder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        holder.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as a first SITL's socket had it
+        holder.bind(("127.0.0.1", 0))
+        spec = f"udpin:127.0.0.1:{holder.getsockname()[1]}"
+        proc = subprocess.run([sys.executable, "-m", "sitl", "--listen", f"tcp:127.0.0.1:{free_port()}",
+                               "--listen", spec, "--duration", "1"], cwd=REPO, capture_output=True, text=True,
+                              timeout=60)
+    finally:
+        holder.close()
+    err = [ln for ln in proc.stderr.splitlines() if ln.startswith("ventnav-sitl:")]
+    assert proc.returncode == 2 and len(err) == 1 and spec in err[0] and "in use" in err[0], proc.stderr
+
+
 def test_cli_busy_port_is_a_one_line_error(start_sitl):
     port = start_sitl("--speed", "1")
     proc = subprocess.run([sys.executable, "-m", "sitl", "--listen", f"tcp:127.0.0.1:{port}"], cwd=REPO,

@@ -229,9 +229,13 @@ class TcpServer(_StreamTransport):
     def open(self) -> None:
         self._init_peers()
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.sock.bind((self.spec.host, self.spec.port))
-        self.sock.listen(16)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self.sock.bind((self.spec.host, self.spec.port))
+            self.sock.listen(16)
+        except OSError:
+            self.sock.close()  # a busy port must not leak the socket
+            raise
         self.sock.setblocking(False)
         self.selector.register(self.sock, selectors.EVENT_READ, self)
         log.info("listening on tcp %s:%d", self.spec.host, self.spec.port)
@@ -280,9 +284,13 @@ class TcpClient(_StreamTransport):
 
 class _DatagramTransport(Transport):
     def _bind(self, host: str, port: int) -> None:
+        # no SO_REUSEADDR: UDP has no TIME_WAIT, and on Linux it would let a second SITL bind the same port
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.sock.bind((host, port))
+        try:
+            self.sock.bind((host, port))
+        except OSError:
+            self.sock.close()
+            raise
         self.sock.setblocking(False)
         self.selector.register(self.sock, selectors.EVENT_READ, self)
 

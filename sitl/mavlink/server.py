@@ -184,12 +184,12 @@ class SitlServer:
             self.deliver(link, item.data)
 
     def open(self) -> None:
-        try:
-            for spec in self.endpoints:
+        for spec in self.endpoints:
+            try:
                 self.transports.append(open_transport(spec, self.selector, self.make_link))
-        except OSError:
-            self.close()
-            raise
+            except OSError as exc:  # name the endpoint: with several, the user must see which one failed
+                self.close()
+                raise OSError(exc.errno, f"{spec}: {exc.strerror or exc}") from exc
 
     def close(self) -> None:
         if self._record is not None:
