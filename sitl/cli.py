@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import os
 import signal
 import sys
 
@@ -145,6 +146,8 @@ def build_server(args):
             raise InputError(args.signing_key_file, None, None,
                              "key file is neither 32 raw bytes, 64 hex digits nor a text passphrase") from None
 
+    if args.params:
+        check_params_path(args.params)
     replay = load_replay(args.replay_inputs) if args.replay_inputs else None
     sim = make_simulator(args)
     clock = SimClock(dt=sim.dt if hasattr(sim, "dt") else args.dt, speed=speed)
@@ -164,6 +167,17 @@ def build_server(args):
     log.info("sysid %d, %s, endpoints: %s", sysid, "lockstep" if clock.lockstep else f"speed x{clock.speed:g}",
              ", ".join(str(e) for e in server.endpoints))
     return server
+
+
+def check_params_path(path: str) -> None:
+    """``--params`` is saved on every PARAM_SET: find a path that can never be written now, not at the first set."""
+    if os.path.isdir(path):
+        raise InputError(path, None, None, "--params must name a file, this is a directory")
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise InputError(path, None, None, f"--params folder {folder!r} does not exist")
+    if not os.access(path if os.path.exists(path) else folder, os.W_OK):
+        raise InputError(path, None, None, "--params file cannot be written (permission denied)")
 
 
 def load_replay(path: str):
