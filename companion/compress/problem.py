@@ -55,6 +55,18 @@ class ObjectiveWeights:
 
 
 @dataclass
+class _Pieces:
+    """Stacked cubic pieces in Hermite form: knot times (N,), values (4, N), piece lengths and chords
+    (N-1,), (4, N-1), and slopes (4, N) per channel x, y, z, yaw."""
+
+    tk: np.ndarray
+    yk: np.ndarray
+    h: np.ndarray
+    m: np.ndarray
+    s: np.ndarray
+
+
+@dataclass
 class Incumbent:
     """The best subset evaluated so far (exact Phi)."""
 
@@ -202,7 +214,7 @@ class CompressionProblem:
     def _block_errors(self, knots, first, last, left_slope=None, right_slope=None):
         """Fit the stacked blocks and evaluate eq. (33)'s error terms at the rows between their knots
         (the knots themselves are interpolated exactly and skipped): (block, row, error)."""
-        coefs, _ = self._fit(knots, first, last, left_slope, right_slope)
+        pieces = self._fit(knots, first, last, left_slope, right_slope)
         gap = np.diff(knots) - 1  # rows strictly inside each piece
         gap[last[:-1]] = 0  # no piece across two blocks
         np.maximum(gap, 0, out=gap)
@@ -210,14 +222,15 @@ class CompressionProblem:
         points = knots[piece] + 1 + (np.arange(piece.size) - np.repeat(np.cumsum(gap) - gap, gap))
         sizes = last - first + 1
         block_of_knot = np.repeat(np.arange(sizes.size), sizes)
-        return block_of_knot[piece], points, self._errors_at(coefs, knots, piece, points)
+        return block_of_knot[piece], points, self._errors_at(pieces, piece, points)
 
     def _fit(self, knots, first, last, left_slope=None, right_slope=None):
         """Cubic pieces for stacked blocks of knots (rows first[b]..last[b] of ``knots``).
 
         Not-a-knot ends (eqs. 15-17, Matlab ``spline``; parabola for 3 knots, line for 2) unless
         ``left_slope``/``right_slope`` (B, 4) give clamped end slopes (NaN rows = not-a-knot).
-        Returns coefs (4, 4 channels, N-1) in Matlab order c3, c2, c1, c0 (eq. 16) and the slopes (N, 4).
+        Returns the knots' ``_Pieces`` (times, values, slopes); eq. (16)'s coefficients are formed only
+        for the pieces that are evaluated (``_errors_at``).
         """
         tk = self.t[knots]
         yk = self._channels[:, knots]  # (4, N) channel-major: the solve sees a Fortran-ordered (N, 4) rhs
@@ -271,23 +284,21 @@ class CompressionProblem:
         if info != 0:
             raise np.linalg.LinAlgError(f"singular spline slope system (dgtsv info {info})")
         s = s.T
-        # Hermite form of each piece (eq. 16), stored (4 coefficients, 4 channels, N-1)
-        coefs = np.empty((4, 4, N - 1))
-        s0 = s[:, :-1]
-        s1 = s[:, 1:]
-        coefs[3] = yk[:, :-1]
-        coefs[2] = s0
-        coefs[1] = (3.0 * m - 2.0 * s0 - s1) / h
-        coefs[0] = (s0 + s1 - 2.0 * m) / (h * h)
-        return coefs, s.T
+        return _Pieces(tk, yk, h, m, s)
 
-    def _errors_at(self, coefs, knots, piece, points) -> np.ndarray:
+    def _errors_at(self, pieces: "_Pieces", piece, points) -> np.ndarray:
         """Eq. (33) error terms at route rows ``points`` evaluated on pieces ``piece`` (Horner, eq. 16)."""
-        dt = self.t[points] - self.t[knots[piece]]
-        val = coefs[0][:, piece]
-        for k in (1, 2, 3):
+        h = pieces.h[piece]
+        m = pieces.m[:, piece]
+        s0 = pieces.s[:, piece]
+        s1 = pieces.s[:, piece + 1]
+        c2 = (3.0 * m - 2.0 * s0 - s1) / h  # Matlab coefs(i, 2), eq. (16)
+        c3 = (s0 + s1 - 2.0 * m) / (h * h)  # coefs(i, 1)
+        dt = self.t[points] - pieces.tk[piece]
+        val = c3
+        for c in (c2, s0, pieces.yk[:, piece]):
             val *= dt
-            val += coefs[k][:, piece]
+            val += c
         diff = self._channels[:, points] - val
         w = self.weights
         pos = np.sqrt(diff[0] ** 2 + diff[1] ** 2 + diff[2] ** 2)
@@ -316,15 +327,16 @@ class CompressionProblem:
             raise ValueError("a subset must keep the first and last point")
         self._admit(1)
         knots = np.flatnonzero(mask)
-        coefs, slopes = self._fit(knots, np.array([0]), np.array([knots.size - 1]))
+        pieces = self._fit(knots, np.array([0]), np.array([knots.size - 1]))
         gap = np.diff(knots) - 1
         piece = np.repeat(np.arange(gap.size), gap)
         points = np.flatnonzero(~mask)
         errors = np.zeros(self.n)
-        errors[points] = self._errors_at(coefs, knots, piece, points)
+        errors[points] = self._errors_at(pieces, piece, points)
         phi = float(errors.sum() + self.weights.a_k * knots.size)
         self._record(mask[None, :], np.array([phi]))
-        return phi, errors, slopes
+        return phi, errors, pieces.s.T
+
 
 def _identity_rows(diag, upper, lower, rhs, rows, slopes) -> None:
     """Replace rows of the stacked slope system by s[row] = slope (all channels)."""
