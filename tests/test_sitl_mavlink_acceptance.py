@@ -8,6 +8,7 @@ import json
 import math
 import os
 import re
+import signal
 import socket
 import subprocess
 import sys
@@ -28,7 +29,8 @@ def _wait_port(port: int, proc: subprocess.Popen, timeout: float = 30.0) -> None
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if proc.poll() is not None:
-            raise AssertionError(f"SITL exited early rc={proc.returncode}: {proc.stderr.read()[-2000:]}")
+            err = proc.stderr.read()[-2000:] if proc.stderr else ""
+            raise AssertionError(f"SITL exited early rc={proc.returncode}: {err}")
         try:
             with socket.create_connection(("127.0.0.1", port), timeout=0.2):
                 return
@@ -382,3 +384,42 @@ def test_cli_busy_port_is_a_one_line_error(start_sitl):
     proc = subprocess.run([sys.executable, "-m", "sitl", "--listen", f"tcp:127.0.0.1:{port}"], cwd=REPO,
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "cannot open endpoint" in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_sigint_and_sigterm_stop_cleanly_and_set_params_persist(tmp_path, signum):
+    params = tmp_path / "sitl.parm"
+    port = free_port()
+    cmd = [sys.executable, "-m", "sitl", "--listen", f"tcp:127.0.0.1:{port}", "--params", str(params),
+           "--log-level", "INFO"]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    m = None
+    try:
+        _wait_port(port, proc)
+        m = _connect(port)
+        m.mav.param_set_send(1, 1, b"FS_GCS_TIMEOUT", 9.0, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+        _recv(m, "PARAM_VALUE", cond=lambda p: p.param_id == "FS_GCS_TIMEOUT" and p.param_value == 9.0)
+        proc.send_signal(signum)
+        rc = proc.wait(10)
+        err = proc.stderr.read()
+    finally:
+        if m is not None:
+            m.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+    assert rc == 0 and "Traceback" not in err and "stopped at SITL t=" in err, err[-2000:]
+    assert re.search(r"^FS_GCS_TIMEOUT,9(\.0)?$", params.read_text(), re.M)
+    # a restarted SITL reads them back
+    port = free_port()
+    proc = subprocess.Popen([*cmd[:4], f"tcp:127.0.0.1:{port}", *cmd[5:]], cwd=REPO, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        _wait_port(port, proc)
+        m = _connect(port)
+        m.mav.param_request_read_send(1, 1, b"FS_GCS_TIMEOUT", -1)
+        assert _recv(m, "PARAM_VALUE", cond=lambda p: p.param_id == "FS_GCS_TIMEOUT").param_value == 9.0
+        m.close()
+    finally:
+        proc.kill()
+        proc.wait(5)
