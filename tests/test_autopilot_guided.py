@@ -185,21 +185,15 @@ def test_velocity_target_expires_after_3_s_and_the_vehicle_holds_where_it_was():
     assert not sim.autopilot.status().failsafe.target_timeout
 
 
-def test_position_target_expires_after_3_s_by_default():
+@pytest.mark.parametrize("kind, send, lifetime", [
+    ("position", lambda s: send_local(s, POSITION_MASK, x=200.0, y=0.0, z=5.0), 3.0),   # GUID_POS_EXPIRE = 1
+    ("attitude", lambda s: send_attitude(s, 30.0, 0.0, 0.5), 1.0),
+])
+def test_position_and_attitude_targets_expire(kind, send, lifetime):
     sim = guided_sim(z=5.0, u=1.5)
-    assert send_local(sim, POSITION_MASK, x=200.0, y=0.0, z=5.0).accepted
-    fly(sim, 2.9)
-    assert sim.autopilot.status().guided_kind == "position"
-    fly(sim, 0.2)
-    assert sim.autopilot.status().guided_kind == "hold"
-    assert "GUIDED target timeout: holding" in _texts(sim)
-
-
-def test_attitude_target_expires_after_1_s():
-    sim = guided_sim(z=5.0, u=1.5)
-    send_attitude(sim, 30.0, 0.0, 0.5)
-    fly(sim, 0.9)
-    assert sim.autopilot.status().guided_kind == "attitude"
+    assert send(sim).accepted
+    fly(sim, lifetime - 0.1)
+    assert sim.autopilot.status().guided_kind == kind
     fly(sim, 0.2)
     assert sim.autopilot.status().guided_kind == "hold"
     assert "GUIDED target timeout: holding" in _texts(sim)
