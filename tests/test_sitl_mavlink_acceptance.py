@@ -39,6 +39,23 @@ def _wait_port(port: int, proc: subprocess.Popen, timeout: float = 30.0) -> None
     raise AssertionError(f"SITL did not listen on {port} within {timeout} s")
 
 
+def _stop(proc: subprocess.Popen, grace_s: float = 5.0) -> None:
+    """Stop a child (SIGTERM, then SIGKILL after ``grace_s``; 0 = kill at once) and close its pipes."""
+    if proc.poll() is None:
+        if grace_s > 0:
+            proc.terminate()
+            try:
+                proc.wait(grace_s)
+            except subprocess.TimeoutExpired:
+                pass
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+    for pipe in (proc.stdin, proc.stdout, proc.stderr):
+        if pipe is not None:
+            pipe.close()
+
+
 @pytest.fixture
 def start_sitl():
     """Start ``python -m sitl ARGS`` (TCP listener on a free port); always stopped in the finaliser."""
@@ -55,12 +72,7 @@ def start_sitl():
 
     yield start
     for proc in procs:
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        _stop(proc)
 
 
 def _connect(port: int, sysid: int = 255):
@@ -200,8 +212,7 @@ def test_mavproxy_connects_fetches_params_and_lists_mission(start_sitl, tmp_path
             if "Saved 3 waypoints" in text and re.search(r"FS_GCS_TIMEOUT\s+\d", text):
                 break
     finally:
-        proc.kill()  # interactive MAVProxy takes its time over SIGTERM; it is only a client
-        proc.wait(5)
+        _stop(proc, grace_s=0)  # interactive MAVProxy takes its time over SIGTERM; it is only a client
     lines.append(buf)
     out = "\n".join(lines)
     assert "Detected vehicle 1:1" in out, out
@@ -350,8 +361,7 @@ def test_recorded_run_replays_exactly_at_any_speed(tmp_path):
         m.close()
         recorded = FINAL_ETA.search(proc.stderr.read()).group(1)
     finally:
-        proc.kill()
-        proc.wait(5)
+        _stop(proc, grace_s=0)
     assert record.read_text().count("\n") > 20
     for speed in (["--lockstep"], ["--speed", "40"]):
         rerun = subprocess.run([sys.executable, "-m", "sitl", "--listen", f"tcp:127.0.0.1:{free_port()}",
@@ -405,9 +415,7 @@ def test_sigint_and_sigterm_stop_cleanly_and_set_params_persist(tmp_path, signum
     finally:
         if m is not None:
             m.close()
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(5)
+        _stop(proc, grace_s=0)
     assert rc == 0 and "Traceback" not in err and "stopped at SITL t=" in err, err[-2000:]
     assert re.search(r"^FS_GCS_TIMEOUT,9(\.0)?$", params.read_text(), re.M)
     # a restarted SITL reads them back
@@ -421,5 +429,4 @@ def test_sigint_and_sigterm_stop_cleanly_and_set_params_persist(tmp_path, signum
         assert _recv(m, "PARAM_VALUE", cond=lambda p: p.param_id == "FS_GCS_TIMEOUT").param_value == 9.0
         m.close()
     finally:
-        proc.kill()
-        proc.wait(5)
+        _stop(proc, grace_s=0)
