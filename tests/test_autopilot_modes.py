@@ -125,6 +125,26 @@ def test_poshold_stays_near_where_it_was_engaged():
     assert np.abs(rows[:, 3] - 6.0).max() < 0.3
 
 
+def _poshold_in_a_cross_current(ratio: float) -> tuple[float, object]:
+    sim = armed_in(make_sim(u=1.2, z=10.0, current=(0.5, 90.0), params={"LOIT_CUR_RATIO": ratio}),
+                   SubMode.POSHOLD)
+    rows = fly(sim, 250.0)
+    return float(np.hypot(rows[:, 1], rows[:, 2]).max()), sim
+
+
+def test_poshold_in_a_half_knot_current_speeds_up_so_the_orbit_closes():
+    """At LOIT_SPEED 1.2 m/s a 0.5 m/s cross current blows the downstream half of the 25 m orbit ~38 m wide
+    (the turning circle through the water is too big for the ground circle); the hold speed rises with the
+    estimated current (LOIT_CUR_RATIO) and the orbit stays within ~10 m of its ideal diameter."""
+    stray, sim = _poshold_in_a_cross_current(5.0)
+    diameter = 2.0 * sim.params.get("LOIT_RADIUS")
+    cn, ce = sim.autopilot.current_estimate
+    assert ce > 0.25 and abs(cn) < 0.15                           # the drift is seen flowing east
+    assert stray < diameter + 12.0
+    stray_off, _ = _poshold_in_a_cross_current(0.0)               # without: the old ~88 m
+    assert stray_off > diameter + 30.0
+
+
 def test_a_failsafe_makes_the_system_status_critical_until_it_clears():
     sim = make_sim()
     ap = sim.autopilot

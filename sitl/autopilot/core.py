@@ -17,7 +17,8 @@ Modes (ArduSub numbers, ``protocols.ardusub.SubMode``) and how an under-actuated
 "Hold" for a torpedo, which cannot hover: a clockwise orbit of radius LOIT_RADIUS at LOIT_SPEED and the hold
 depth (depth hold + circle guidance with a U/R turn-rate feed-forward), centred one radius to starboard of
 where the hold began, so the vehicle is on the circle at once and passes the hold point every lap; the
-heading is corrected for the measured sideslip so the orbit holds in a current.
+heading is corrected for the measured sideslip, and the hold speed rises to LOIT_CUR_RATIO times the estimated
+current, so the orbit still closes in a drift (see ``_hold_speed``).
 
 GUIDED position/velocity targets expire after GUID_TIMEOUT (3 s), attitude targets after GUID_ATT_TMO (1 s)
 (ArduSub mode_guided.cpp); then the vehicle holds where it is. ArduSub itself keeps a pure position target
@@ -127,6 +128,7 @@ class Autopilot:
         self._pilot_t = -math.inf
         self._armed_t = -math.inf
         self._sideslip = 0.0
+        self._current_n = self._current_e = 0.0   # drift (current) estimate in NED, m/s
         self.guided: GuidedTarget | None = None
         self._guided_reached = False
         self._sensors_bad = False
@@ -372,6 +374,7 @@ class Autopilot:
             self._cmd = (0.0, 0.0, 0.0)
             return ActuatorCommand(0.0, 0.0, 0.0)
         self._update_sideslip(s, dt)
+        self._update_current(s, dt)
         pitch_error = (self._ref_pitch - s.pitch_rad) if self._vertical != V_STERN and self.armed else None
         events = self.failsafe.check(now, s, self.cfg, armed=self.armed, manual=self.mode == SubMode.MANUAL,
                                      pitch_error=pitch_error, last_pilot_input=max(self._pilot_t, self._armed_t))
@@ -405,6 +408,31 @@ class Autopilot:
             return
         beta = math.atan2(s.dvl_v, s.dvl_u)
         self._sideslip += (beta - self._sideslip) * min(1.0, dt / self.cfg.CRAB_TC)
+
+    def _update_current(self, s, dt: float) -> None:
+        """Low-pass estimate (CUR_EST_TC) of the current in NED: the DVL velocity over ground rotated to NED
+        minus the velocity through the water, taken as the rpm-map surge speed (steady-state n = SPD_FF * u_r,
+        see SurgeController) along the heading; disarmed (propeller stopped) it is the drift itself."""
+        if dt <= 0.0 or self.cfg.SPD_FF <= 0.0 or not math.isfinite(s.dvl_v):
+            return
+        c, sn = math.cos(s.yaw_rad), math.sin(s.yaw_rad)
+        u_through_water = self._cmd[2] / self.cfg.SPD_FF
+        k = min(1.0, dt / self.cfg.CUR_EST_TC)
+        self._current_n += ((s.dvl_u - u_through_water) * c - s.dvl_v * sn - self._current_n) * k
+        self._current_e += ((s.dvl_u - u_through_water) * sn + s.dvl_v * c - self._current_e) * k
+
+    @property
+    def current_estimate(self) -> tuple[float, float]:
+        """Estimated current (north, east) in m/s, flowing towards."""
+        return self._current_n, self._current_e
+
+    def _hold_speed(self) -> float:
+        """LOIT_SPEED, raised in a current: a torpedo turns on a fixed circle R_turn through the water, so a
+        ground orbit of radius R only closes while R >= R_turn (1 + |c| / U); below that the downstream half
+        is blown wide. Keeping U >= LOIT_CUR_RATIO |c| keeps LOIT_RADIUS feasible."""
+        cfg = self.cfg
+        drift = math.hypot(self._current_n, self._current_e)
+        return min(max(cfg.LOIT_SPEED, cfg.LOIT_CUR_RATIO * drift), self._max_speed())
 
     def _inner_loops(self, s, dt: float) -> tuple[float, float, float]:
         cfg = self.cfg
@@ -608,9 +636,10 @@ class Autopilot:
         course, d = orbit_course(s.nav_x, s.nav_y, hx, hy, r, max(r * ORBIT_GAIN_RATIO, 2.0))
         if self._hold_altitude == self._hold_altitude:
             hz = self._terrain_depth(s, self._hold_altitude)
-        self._track(course, cfg.LOIT_SPEED, hz, 0.0)
+        speed = self._hold_speed()
+        self._track(course, speed, hz, 0.0)
         if abs(d - r) < 0.5 * r:                  # on the circle: turn-rate feed-forward U / R (clockwise)
-            self._ref_yaw_rate = cfg.LOIT_SPEED / r
+            self._ref_yaw_rate = speed / r
         self._target_bearing, self._wp_dist = los_to_point(s.nav_x, s.nav_y, hx, hy)
         self._xtrack = 0.0
 
