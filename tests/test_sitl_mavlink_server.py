@@ -122,6 +122,21 @@ def test_nan_and_out_of_range_commands_are_nacked_with_reason(server):
     assert any("param1 is not finite" in t for t in texts) and not server.autopilot.armed
 
 
+
+def test_a_command_that_fails_inside_still_gets_exactly_one_ack(server, monkeypatch, caplog):
+    """COMMAND_ACK for every COMMAND_LONG/INT, even when the autopilot raises: FAILED, and the error is logged."""
+    c = Client(server)
+
+    def broken_arm(now, force=False):
+        raise RuntimeError("arming interlock fault")
+    monkeypatch.setattr(server.autopilot, "arm", broken_arm)
+    with caplog.at_level(logging.ERROR, logger="sitl.mavlink.server"):
+        c.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert c.ack(400).result == mavlink2.MAV_RESULT_FAILED and not server.autopilot.armed
+    assert any("arming interlock fault" in r.getMessage() for r in caplog.records)
+    c.step(10)  # the vehicle keeps running
+    assert c.drain("ATTITUDE")
+
 def test_request_message_intervals_home_and_capabilities(server):
     c = Client(server)
     c.command(mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION)

@@ -110,6 +110,12 @@ class CommandHandler:
                 outcome = handler(link, cmd)
             except (ValueError, TypeError, OverflowError) as exc:  # hostile field values
                 outcome = Outcome(FAILED, REASON_OUT_OF_RANGE, f"bad parameters: {exc}")
+            except Exception:  # an internal error: the sender still gets its one ACK, the server logs the rest
+                self._acknowledge(link, msg, cmd, Outcome(FAILED))
+                raise
+        self._acknowledge(link, msg, cmd, outcome)
+
+    def _acknowledge(self, link, msg, cmd: Command, outcome: Outcome) -> None:
         if outcome.result != ACCEPTED and outcome.text:
             name = mavlink2.enums["MAV_CMD"][cmd.command].name if cmd.command in mavlink2.enums["MAV_CMD"] \
                 else str(cmd.command)
