@@ -138,7 +138,7 @@ class SurgeController:
         self.integral = 0.0
         self._u_prev = None
 
-    def update(self, cfg, u_d: float, u: float, dt: float, max_rpm: float) -> float:
+    def update(self, cfg, u_d: float, u: float, dt: float, max_rpm: float, integrate: bool = True) -> float:
         e = u_d - u
         ff = cfg.SPD_FF * u_d
         raw = ff + cfg.SPD_KP * e + self.integral
@@ -146,6 +146,6 @@ class SurgeController:
         steady = (self._u_prev is not None and dt > 0.0
                   and abs(u - self._u_prev) < SURGE_STEADY_ACCEL * dt)
         self._u_prev = u
-        if not saturated and (abs(e) < SURGE_INTEGRATION_BAND or steady):
+        if integrate and not saturated and (abs(e) < SURGE_INTEGRATION_BAND or steady):
             self.integral = clamp(self.integral + cfg.SPD_KI * e * dt, -cfg.SPD_IMAX, cfg.SPD_IMAX)
         return clamp(raw, 0.0, max_rpm)

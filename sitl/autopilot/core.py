@@ -78,6 +78,7 @@ PILOT_HEADING_LEAD = math.radians(30.0)
 SURFACE_RESUME_M = 0.5
 TRACK_MIN_SPEED = 0.05            # m/s: slower horizontal velocity targets are treated as "no course"
 DT_MAX = 0.5
+SPEED_MODEL_TC = 3.0              # s: speed lag of the rpm-map speed estimate without DVL velocity
 TERRAIN_TC = 2.0                  # s: seabed-depth filter of the terrain follower
 CRAB_MAX_YAW_RATE = 0.2         # rad/s: no sideslip estimate in violent manoeuvres (steady turns count)
 SAME_TARGET_M = 0.5               # a re-sent position target this close to the last one is the same target
@@ -129,6 +130,8 @@ class Autopilot:
         self._armed_t = -math.inf
         self._sideslip = 0.0
         self._current_n = self._current_e = 0.0   # drift (current) estimate in NED, m/s
+        self._speed = 0.0                          # surge speed the loops use (DVL, else rpm map)
+        self._dvl_ok = True
         self.guided: GuidedTarget | None = None
         self._guided_reached = False
         self._sensors_bad = False
@@ -373,6 +376,7 @@ class Autopilot:
         if not self._sensors_valid(s):
             self._cmd = (0.0, 0.0, 0.0)
             return ActuatorCommand(0.0, 0.0, 0.0)
+        self._update_speed(s, dt)
         self._update_sideslip(s, dt)
         self._update_current(s, dt)
         pitch_error = (self._ref_pitch - s.pitch_rad) if self._vertical != V_STERN and self.armed else None
@@ -391,7 +395,7 @@ class Autopilot:
     def _sensors_valid(self, s) -> bool:
         """Navigation and attitude must be finite to fly; otherwise the outputs go neutral (one STATUSTEXT)."""
         ok = (math.isfinite(s.depth_m) and math.isfinite(s.yaw_rad) and math.isfinite(s.pitch_rad)
-              and math.isfinite(s.dvl_u) and math.isfinite(s.nav_x) and math.isfinite(s.nav_y)
+              and math.isfinite(s.nav_x) and math.isfinite(s.nav_y)
               and math.isfinite(s.q) and math.isfinite(s.r))
         if not ok and not self._sensors_bad:
             self._say(MAV_SEVERITY_CRITICAL, "Sensors invalid: outputs neutral")
@@ -401,10 +405,25 @@ class Autopilot:
         self._sensors_bad = not ok
         return ok
 
+    def _update_speed(self, s, dt: float) -> None:
+        """Surge speed for the loops: the DVL's, or, when the DVL gives no velocity (NaN: a dropout, e.g. in
+        a bubbly plume), the rpm map's speed through the water (n = SPD_FF * u in steady state) lagged by
+        SPEED_MODEL_TC. Without the DVL the drift and sideslip estimates are frozen and the surge integrator
+        holds its trim, so the propeller flies the feed-forward map (dead reckoning on the rpm)."""
+        ok = math.isfinite(s.dvl_u) and math.isfinite(s.dvl_v)
+        if ok != self._dvl_ok:
+            self._say(MAV_SEVERITY_NOTICE if ok else MAV_SEVERITY_WARNING,
+                      "DVL velocity back" if ok else "DVL velocity lost: flying the rpm map")
+            self._dvl_ok = ok
+        if ok:
+            self._speed = s.dvl_u
+        elif self.cfg.SPD_FF > 0.0:
+            self._speed += (self._cmd[2] / self.cfg.SPD_FF - self._speed) * min(1.0, dt / SPEED_MODEL_TC)
+
     def _update_sideslip(self, s, dt: float) -> None:
         """Low-pass estimate of the sideslip over ground beta = atan2(v, u): the crab angle in a current plus
         the outward sideslip of a steady turn, both of which make the course differ from the heading."""
-        if dt <= 0.0 or s.dvl_u < 0.3 or abs(s.r) > CRAB_MAX_YAW_RATE:
+        if dt <= 0.0 or not self._dvl_ok or s.dvl_u < 0.3 or abs(s.r) > CRAB_MAX_YAW_RATE:
             return
         beta = math.atan2(s.dvl_v, s.dvl_u)
         self._sideslip += (beta - self._sideslip) * min(1.0, dt / self.cfg.CRAB_TC)
@@ -413,7 +432,7 @@ class Autopilot:
         """Low-pass estimate (CUR_EST_TC) of the current in NED: the DVL velocity over ground rotated to NED
         minus the velocity through the water, taken as the rpm-map surge speed (steady-state n = SPD_FF * u_r,
         see SurgeController) along the heading; disarmed (propeller stopped) it is the drift itself."""
-        if dt <= 0.0 or self.cfg.SPD_FF <= 0.0 or not math.isfinite(s.dvl_v):
+        if dt <= 0.0 or self.cfg.SPD_FF <= 0.0 or not self._dvl_ok:
             return
         c, sn = math.cos(s.yaw_rad), math.sin(s.yaw_rad)
         u_through_water = self._cmd[2] / self.cfg.SPD_FF
@@ -436,7 +455,7 @@ class Autopilot:
 
     def _inner_loops(self, s, dt: float) -> tuple[float, float, float]:
         cfg = self.cfg
-        speed = s.dvl_u
+        speed = self._speed
         if self._lateral == L_HEADING:
             rudder = self.heading_loop.update(cfg, self._ref_heading, s.yaw_rad, s.r - self._ref_yaw_rate, speed, dt,
                                               self.max_rudder)
@@ -451,7 +470,7 @@ class Autopilot:
             nose_up = self.pitch_loop.update(cfg, self._ref_pitch, s.pitch_rad, s.q, speed, dt, self.max_stern)
             stern = STERN_NOSE_UP_SIGN * nose_up
         if self._thrust == T_SPEED:
-            rpm = self.surge_loop.update(cfg, self._ref_surge, s.dvl_u, dt, self.max_rpm)
+            rpm = self.surge_loop.update(cfg, self._ref_surge, speed, dt, self.max_rpm, integrate=self._dvl_ok)
         else:
             rpm = clamp(self._direct_rpm, -self.max_rpm, self.max_rpm)
         return rudder, stern, rpm
@@ -776,7 +795,7 @@ class Autopilot:
         speed = active and self._thrust == T_SPEED
         depth_ref = clamp(self._ref_depth, self._min_depth_ref, self._depth_limit())
         alt_error = (s.depth_m - depth_ref) if (vertical_depth and s is not None) else 0.0
-        aspd_error = (self._ref_surge - s.dvl_u) if (speed and s is not None) else 0.0
+        aspd_error = (self._ref_surge - self._speed) if (speed and s is not None) else 0.0
         fs = self.failsafe
         guided_kind = None
         if self.mode == SubMode.GUIDED:
