@@ -206,10 +206,10 @@ def test_mavproxy_connects_fetches_params_and_lists_mission(start_sitl, tmp_path
             lines.extend(done)
             text = "\n".join(lines + [buf])
             if not typed and re.search(r"Received \d+ parameters", text):
-                proc.stdin.write("wp list\nparam show FS_GCS_TIMEOUT\n")
+                proc.stdin.write("wp list\nparam show FS_GCS_TIMEOUT\nmode guided\narm throttle\n")
                 proc.stdin.flush()
                 typed = True
-            if "Saved 3 waypoints" in text and re.search(r"FS_GCS_TIMEOUT\s+\d", text):
+            if "Saved 3 waypoints" in text and re.search(r"FS_GCS_TIMEOUT\s+\d", text) and "\nARMED" in text:
                 break
     finally:
         _stop(proc, grace_s=0)  # interactive MAVProxy takes its time over SIGTERM; it is only a client
@@ -221,6 +221,8 @@ def test_mavproxy_connects_fetches_params_and_lists_mission(start_sitl, tmp_path
     assert params and int(params.group(1)) > 20, out
     assert "Requesting 3 waypoints" in out and "Saved 3 waypoints" in out, out
     assert re.search(r"FS_GCS_TIMEOUT\s+5", out), out
+    # MAVProxy reads the mode from custom_mode and ARMED from base_mode's SAFETY_ARMED flag
+    assert "Mode GUIDED" in out and "COMPONENT_ARM_DISARM: ACCEPTED" in out and "\nARMED" in out, out
 
 
 MAVSDK_CLIENT = textwrap.dedent("""
