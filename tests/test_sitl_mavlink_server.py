@@ -124,15 +124,23 @@ def test_nan_and_out_of_range_commands_are_nacked_with_reason(server):
 
 
 def test_a_command_that_fails_inside_still_gets_exactly_one_ack(server, monkeypatch, caplog):
-    """COMMAND_ACK for every COMMAND_LONG/INT, even when the autopilot raises: FAILED, and the error is logged."""
+    """COMMAND_ACK for every COMMAND_LONG/INT and SET_MODE, even when the autopilot raises: FAILED, and logged."""
     c = Client(server)
 
     def broken_arm(now, force=False):
         raise RuntimeError("arming interlock fault")
+
+    def broken_set_mode(now, mode):
+        raise RuntimeError("mode table fault")
     monkeypatch.setattr(server.autopilot, "arm", broken_arm)
+    monkeypatch.setattr(server.autopilot, "set_mode", broken_set_mode)
     with caplog.at_level(logging.ERROR, logger="sitl.mavlink.server"):
         c.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    assert c.ack(400).result == mavlink2.MAV_RESULT_FAILED and not server.autopilot.armed
+        c.send(mavlink2.MAVLink_set_mode_message(1, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4))
+    failed = mavlink2.MAV_RESULT_FAILED
+    acks = [(a.command, a.result) for a in c.drain("COMMAND_ACK")]
+    assert acks == [(400, failed), (mavlink2.MAVLINK_MSG_ID_SET_MODE, failed)] and not server.autopilot.armed
+    assert any("mode table fault" in r.getMessage() for r in caplog.records)
     assert any("arming interlock fault" in r.getMessage() for r in caplog.records)
     c.step(10)  # the vehicle keeps running
     assert c.drain("ATTITUDE")

@@ -307,13 +307,19 @@ class SitlServer:
         self.commands.execute(link, msg)
 
     def _on_set_mode(self, link: Link, msg) -> None:
-        outcome = self.set_mode(int(msg.base_mode), float(msg.custom_mode))
+        def ack(outcome: Outcome) -> None:
+            # ArduPilot acknowledges SET_MODE with a COMMAND_ACK whose command is the message id (11)
+            self.send_to(link, mavlink2.MAVLink_command_ack_message(
+                mavlink2.MAVLINK_MSG_ID_SET_MODE, outcome.result, 0, outcome.reason_code,
+                msg.get_srcSystem(), msg.get_srcComponent()))
+        try:
+            outcome = self.set_mode(int(msg.base_mode), float(msg.custom_mode))
+        except Exception:  # an internal error: still one ACK, the dispatcher logs the error
+            ack(Outcome(mavlink2.MAV_RESULT_FAILED))
+            raise
         if outcome.result != mavlink2.MAV_RESULT_ACCEPTED:
             self.reject(link, f"SET_MODE: {outcome.text}")
-        # ArduPilot acknowledges SET_MODE with a COMMAND_ACK whose command is the message id (11)
-        self.send_to(link, mavlink2.MAVLink_command_ack_message(
-            mavlink2.MAVLINK_MSG_ID_SET_MODE, outcome.result, 0, outcome.reason_code,
-            msg.get_srcSystem(), msg.get_srcComponent()))
+        ack(outcome)
 
     def _on_param(self, link: Link, msg) -> None:
         if msg.get_type() == "PARAM_REQUEST_LIST":
