@@ -192,3 +192,32 @@ def test_setting_the_same_mode_again_keeps_the_guided_target():
     r = ap.set_mode(sim.time_s, SubMode.GUIDED)                # e.g. a ground station repeating "mode guided"
     assert r.accepted and ap.guided is not None and ap.guided.x == 80.0
     assert not ap.change_speed(sim.time_s, "fast", 1.0).accepted
+
+
+def test_joystick_buttons_ardusub_defaults_act_on_press_not_hold():
+    sim = make_sim(z=5.0, u=1.5)
+    ap = sim.autopilot
+
+    def press(buttons):
+        ap.manual_control(sim.time_s, 0, 0, 500, 0, buttons=buttons)
+        sim.step()
+    press(1 << 6)                                                  # 6: arm
+    assert ap.armed
+    press(1 << 2)                                                  # 2: depth hold
+    assert ap.mode == SubMode.ALT_HOLD
+    press(1 << 2)                                                  # still held: nothing new
+    press((1 << 2) | (1 << 3))                                     # 3 pressed while 2 is held: STABILIZE
+    assert ap.mode == SubMode.STABILIZE
+    press(0)
+    press(1 << 1)                                                  # 1: MANUAL
+    assert ap.mode == SubMode.MANUAL
+    press(1 << 4)                                                  # 4: disarm
+    assert not ap.armed
+    press(0)
+    sim.plant.faults.leak = True
+    sim.step(2)
+    ap.drain_statustext()
+    press(1 << 6)                                                  # arming checks still apply
+    assert not ap.armed
+    assert any(t.startswith("Button 6: Arm: leak") for _, t in ap.drain_statustext())
+    ap.manual_control(sim.time_s, 0, 0, 500, 0, buttons="junk")    # malformed: ignored, no exception

@@ -127,6 +127,7 @@ class Autopilot:
         self._t_last: float | None = None
         self._pilot = (0, 0, 500, 0)
         self._pilot_t = -math.inf
+        self._buttons_held = 0
         self._armed_t = -math.inf
         self._sideslip = 0.0
         self._current_n = self._current_e = 0.0   # drift (current) estimate in NED, m/s
@@ -255,6 +256,23 @@ class Autopilot:
         self._pilot = (axis(x, -1000, 1000, 0), axis(y, -1000, 1000, 0), axis(z, 0, 1000, 500),
                        axis(r, -1000, 1000, 0))
         self._pilot_t = now
+        self._buttons(now, buttons)
+
+    def _buttons(self, now: float, buttons) -> None:
+        """ArduSub's default joystick button functions (joystick.cpp default_js_buttons), acted on when a
+        button is pressed (not while it is held): 1 MANUAL, 2 depth hold (ALT_HOLD), 3 STABILIZE, 4 disarm,
+        6 arm (with the arming checks). The BTNn_FUNCTION remapping and the shift layer are not modelled."""
+        try:
+            b = int(buttons) & 0xFFFF
+        except (TypeError, ValueError, OverflowError):
+            return
+        pressed = b & ~self._buttons_held
+        self._buttons_held = b
+        for bit, action in JOYSTICK_BUTTONS:
+            if pressed & (1 << bit):
+                r = action(self, now)
+                if not r.accepted:
+                    self._say(MAV_SEVERITY_WARNING, f"Button {bit}: {r.reason}"[:STATUSTEXT_MAX])
 
     def gcs_heartbeat(self, now: float, sysid: int) -> None:
         my = int(self.cfg.SYSID_MYGCS)
@@ -824,3 +842,13 @@ class Autopilot:
             return SERVO_PWM_TRIM
         span = SERVO_PWM_MAX - SERVO_PWM_TRIM
         return int(round(clamp(SERVO_PWM_TRIM + span * value / limit, SERVO_PWM_MIN, SERVO_PWM_MAX)))
+
+
+# ArduSub default joystick buttons (bit, action); see Autopilot._buttons
+JOYSTICK_BUTTONS = (
+    (1, lambda ap, now: ap.set_mode(now, SubMode.MANUAL)),
+    (2, lambda ap, now: ap.set_mode(now, SubMode.ALT_HOLD)),
+    (3, lambda ap, now: ap.set_mode(now, SubMode.STABILIZE)),
+    (4, lambda ap, now: ap.disarm(now)),
+    (6, lambda ap, now: ap.arm(now)),
+)
