@@ -60,6 +60,13 @@ def test_a_budget_of_one_still_gives_a_valid_subset(route, method):
     assert result.evaluations == 1
 
 
+@pytest.mark.parametrize("method", ["isma", "auto"])
+def test_a_time_limit_too_short_for_one_evaluation_keeps_every_row(route, method):
+    result = compress(route, method, seed=0, time_limit=1e-9)
+    assert_valid(result, route.n)
+    assert result.K == route.n and result.evaluations == 1
+
+
 def test_history_is_monotone_and_ends_at_the_result(route):
     result = compress(route, "pso", seed=3, budget=900)
     phis = [phi for _, phi in result.history]

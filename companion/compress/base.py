@@ -71,6 +71,7 @@ def run_optimizer(optimizer: Optimizer, problem: CompressionProblem, seed: int =
         log.info("%s stopped: %s after %d evaluations", optimizer.name, stop, problem.evaluations)
     if problem.incumbent is None:  # e.g. a time limit too short for one evaluation: keep every row
         problem.budget = problem.time_limit = None
+        problem.restart_clock()  # drops the passed deadline too
         problem.evaluate(np.ones((1, problem.n), dtype=bool))
     seconds = time.perf_counter() - start
     inc = problem.incumbent
