@@ -88,6 +88,17 @@ def test_evaluations_are_counted_and_the_budget_enforced(route):
         problem.evaluate(random_masks(rng, route.n, 1))
 
 
+def test_time_limit_stops_evaluation(route):
+    import time
+
+    problem = CompressionProblem.from_route(route, time_limit=0.01)
+    problem.evaluate(np.ones((1, route.n), dtype=bool))
+    time.sleep(0.02)
+    with pytest.raises(BudgetExhausted, match="time limit"):
+        problem.evaluate(np.ones((1, route.n), dtype=bool))
+    assert problem.evaluations == 1
+
+
 def test_subsets_must_keep_both_ends(route):
     problem = CompressionProblem.from_route(route)
     mask = np.ones(route.n, dtype=bool)
@@ -122,6 +133,20 @@ def test_windowed_predictions_match_exact_changes():
         exact = problem.objective_unbudgeted(trial[None])[0] - state.phi
         # screening accuracy: 1 % of the change plus 5 % of one point's penalty
         assert moves.delta[c] == pytest.approx(exact, abs=1e-2 * abs(exact) + 0.05 * 5e-4)
+
+
+def test_windowed_moves_count_one_evaluation_each_and_respect_the_budget():
+    route = lawnmower_route(120, seed=2)
+    problem = CompressionProblem.from_route(route)
+    ls = LocalSearch(problem)
+    state = ls.state(random_masks(np.random.default_rng(6), route.n, 1)[0])
+    assert problem.evaluations == 1
+    moves = ls.neighbourhood(state)
+    assert problem.evaluations == 1 + moves.delta.size
+    problem.budget = problem.evaluations + moves.delta.size - 1  # one short of the next neighbourhood
+    with pytest.raises(BudgetExhausted):
+        ls.neighbourhood(state)
+    assert problem.evaluations <= problem.budget
 
 
 def test_point_errors_and_slopes_match_scipy():

@@ -6,12 +6,16 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.stats import kstest, truncnorm
 
 from companion.compress import METHODS, CompressionProblem, compress, make_optimizer
 from companion.compress.encoding import KeyEncoding
 from companion.compress.operators import (
     levy_steps,
     sample_truncated_gaussian,
+    sma_a,
+    sma_b,
+    sma_weights,
     update_perturbation_vector,
 )
 from companion.compress.testroutes import figure_eight_route, lawnmower_route, random_smooth_route
@@ -155,6 +159,86 @@ def test_pv_moves_towards_the_winner():
     mu2, sigma2 = update_perturbation_vector(mu, sigma, winner, loser, 200.0)
     np.testing.assert_allclose(mu2, [0.005, -0.005, 0.0])
     assert np.all(sigma2 > 0)
+
+
+def test_truncated_gaussian_matches_scipy_truncnorm_when_the_cut_is_one_sided():
+    """Eqs. (28)-(29): a PV near the upper bound, so only the inverse CDF's lower term keeps it right."""
+    mu, sigma = 0.8, 0.5
+    x = sample_truncated_gaussian(np.random.default_rng(2), np.full(20000, mu), np.full(20000, sigma))
+    exact = truncnorm((-1 - mu) / sigma, (1 - mu) / sigma, loc=mu, scale=sigma)
+    assert kstest(x, exact.cdf).pvalue > 1e-3
+
+
+def test_pv_variance_follows_mininno_eq_31():
+    mu, sigma = np.array([0.1, -0.2]), np.array([0.3, 0.4])
+    winner, loser, n_p = np.array([0.5, -0.9]), np.array([-0.4, 0.6]), 50.0
+    mu2, sigma2 = update_perturbation_vector(mu, sigma, winner, loser, n_p)
+    np.testing.assert_allclose(mu2, mu + (winner - loser) / n_p)  # eq. (30)
+    # eq. (31) with Mininno et al.'s winner^2 - loser^2 (the paper's print drops the squares)
+    np.testing.assert_allclose(sigma2**2, sigma**2 + mu**2 - mu2**2 + (winner**2 - loser**2) / n_p)
+
+
+def test_sma_weights_and_schedules_follow_eqs_21_22_24():
+    fitness = np.array([0.1, 0.15, 0.2])
+    w = sma_weights(fitness, 0.1, 0.2, np.random.default_rng(5), np.array([True, True, False]))
+    r = np.random.default_rng(5).random(3)
+    np.testing.assert_allclose(w, [1.0, 1 + r[1] * np.log10(1.5), 1 - r[2] * np.log10(2.0)])
+    assert sma_a(0, 10) == pytest.approx(np.arctanh(0.9)) and sma_b(0, 10) == pytest.approx(0.9)
+    assert sma_a(9, 10) == 0.0 and sma_b(9, 10) == 0.0  # it counted from 1: a, b reach 0 at Max_it
+
+
+def test_levy_steps_follow_mantegna():
+    """Eq. (27) by Mantegna: u / |v|^(1/beta), sigma_u = 0.69657 for beta = 1.5 (Yang's 0.6966)."""
+    steps = levy_steps(np.random.default_rng(3), 1000)
+    rng = np.random.default_rng(3)
+    u, v = rng.normal(0.0, 0.696574, 1000), rng.normal(0.0, 1.0, 1000)
+    np.testing.assert_allclose(steps, u / np.abs(v) ** (1 / 1.5), rtol=1e-5)
+
+
+def test_isma_candidates_approach_the_elite_or_contract_by_p():
+    """Eqs. (19)-(20), (23)-(24) in the compact inner loop, at the last iteration where vb = vc = 0."""
+    opt = make_optimizer("isma", z2=0.0)
+    rng = np.random.default_rng(0)
+    n_o, D, max_iter = 4, 30, 50
+    elite = rng.uniform(-1, 1, (n_o, D))
+    mu, sigma = np.zeros((n_o, D)), np.full((n_o, D), 0.3)
+    best, worst = np.full(n_o, 0.1), np.full(n_o, 0.2)
+    last = max_iter - 1
+    # p = tanh|S - DF| = 1: every component approaches the elite, by vb = 0 (eq. 19)
+    np.testing.assert_array_equal(opt._candidates(rng, last, max_iter, elite, best, worst, best + 40, mu, sigma), elite)
+    # p = 0: every component contracts, vc x with vc = 0 (eq. 23)
+    np.testing.assert_array_equal(opt._candidates(rng, last, max_iter, elite, best, worst, best, mu, sigma), 0.0)
+    it = 10  # mid-run, p = 0: |vc x| <= b = 1 - it/Max_it (eq. 24)
+    cand = opt._candidates(rng, it, max_iter, elite, best, worst, best, mu, sigma)
+    assert 0.5 * sma_b(it, max_iter) < np.abs(cand).max() <= sma_b(it, max_iter)
+
+
+class FixedFitness:
+    """A stand-in problem whose batch evaluation returns given values."""
+
+    def __init__(self, fit) -> None:
+        self.fit = np.asarray(fit, dtype=float)
+
+    def evaluate(self, masks) -> np.ndarray:
+        assert len(masks) == self.fit.size
+        return self.fit.copy()
+
+
+def test_isma_inner_step_keeps_the_elite_unless_beaten_and_moves_the_pv_to_the_winner():
+    opt = make_optimizer("isma")
+    enc = KeyEncoding(12)
+    rng = np.random.default_rng(1)
+    elite = rng.uniform(-1, 1, (2, enc.n - 2))
+    mu, sigma = np.zeros_like(elite), np.full_like(elite, 0.3)
+    fit0 = np.array([0.5, 0.5])
+    new_elite, new_fit, worst, last, mu2, _ = opt._inner_step(
+        FixedFitness([0.7, 0.3]), enc, rng, np.array([6, 6]), 0, 10, elite, fit0, fit0.copy(), fit0.copy(), mu, sigma)
+    np.testing.assert_array_equal(new_elite[0], elite[0])  # the worse candidate loses: elite kept
+    assert not np.array_equal(new_elite[1], elite[1])  # the better one becomes the elite
+    np.testing.assert_array_equal(new_fit, [0.5, 0.3])
+    np.testing.assert_array_equal(worst, [0.7, 0.5])
+    np.testing.assert_array_equal(last, [0.7, 0.3])
+    np.testing.assert_allclose(mu2[1], (new_elite[1] - elite[1]) / 200.0)  # eq. (30), Np = 200
 
 
 def test_levy_steps_are_heavy_tailed():

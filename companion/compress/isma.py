@@ -112,6 +112,19 @@ class ISMA(Optimizer):
             k_pos = self._outer_step(rng, k_pos, fitness, best_k_pos, best_fit, it1)
 
     def _inner_step(self, problem, enc, rng, k, it, max_iter, elite, elite_fit, worst_fit, last_fit, mu, sigma):
+        """One inner iteration for all n_o compact moulds: candidates, one batch, PV update, elitism."""
+        cand = self._candidates(rng, it, max_iter, elite, elite_fit, worst_fit, last_fit, mu, sigma)
+        fit = problem.evaluate(enc.masks_for_k(cand, k))
+        better = fit < elite_fit
+        winner = np.where(better[:, None], cand, elite)
+        loser = np.where(better[:, None], elite, cand)
+        mu, sigma = update_perturbation_vector(mu, sigma, winner, loser, self.p.np_virtual)  # eqs. (30)-(31)
+        elite = winner  # persistent elitism: the elite is replaced only when beaten
+        elite_fit = np.where(better, fit, elite_fit)
+        return elite, elite_fit, np.maximum(worst_fit, fit), fit, mu, sigma
+
+    def _candidates(self, rng, it, max_iter, elite, elite_fit, worst_fit, last_fit, mu, sigma):
+        """Each compact mould's candidate keys (n_o, D) for inner iteration ``it`` (eqs. 19-20, 23, 27, 32)."""
         p = self.p
         n_o, D = elite.shape
         a, b = sma_a(it, max_iter), sma_b(it, max_iter)
@@ -126,15 +139,7 @@ class ISMA(Optimizer):
         levy = rng.random(n_o) < p.z2
         if levy.any():  # eq. (27) in place of the random move of eq. (25)
             cand[levy] = elite[levy] + p.alpha2 * levy_steps(rng, (int(levy.sum()), D))
-        cand = np.clip(cand, -1.0, 1.0)
-        fit = problem.evaluate(enc.masks_for_k(cand, k))
-        better = fit < elite_fit
-        winner = np.where(better[:, None], cand, elite)
-        loser = np.where(better[:, None], elite, cand)
-        mu, sigma = update_perturbation_vector(mu, sigma, winner, loser, p.np_virtual)  # eqs. (30)-(31)
-        elite = winner
-        elite_fit = np.where(better, fit, elite_fit)
-        return elite, elite_fit, np.maximum(worst_fit, fit), fit, mu, sigma
+        return np.clip(cand, -1.0, 1.0)
 
     def _outer_step(self, rng, k_pos, fitness, best_k_pos, best_fit, it):
         """SMA move of the K positions (eqs. 19-24), Levy flight for the random move (eqs. 25, 27)."""
