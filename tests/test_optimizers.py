@@ -185,6 +185,7 @@ def test_sma_weights_and_schedules_follow_eqs_21_22_24():
     np.testing.assert_allclose(w, [1.0, 1 + r[1] * np.log10(1.5), 1 - r[2] * np.log10(2.0)])
     assert sma_a(0, 10) == pytest.approx(np.arctanh(0.9)) and sma_b(0, 10) == pytest.approx(0.9)
     assert sma_a(9, 10) == 0.0 and sma_b(9, 10) == 0.0  # it counted from 1: a, b reach 0 at Max_it
+    assert np.isfinite(sma_a(0, 10**22))  # 1 - 1/Max_it rounds to 1.0 there; a must stay finite
 
 
 def test_levy_steps_follow_mantegna():

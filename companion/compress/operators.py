@@ -20,6 +20,7 @@ from scipy.special import erf, erfinv
 LEVY_BETA = 1.5  # Mantegna's exponent, the usual choice in cuckoo search and Levy-flight SMA variants
 MIN_SIGMA = 1e-3  # floor on a PV standard deviation, so the model never collapses to a point
 SQRT2 = np.sqrt(2.0)
+ALMOST_ONE = np.nextafter(1.0, 0.0)  # largest float below 1: arctanh of it is 18.7, not inf
 
 
 def levy_steps(rng: np.random.Generator, shape, beta: float = LEVY_BETA) -> np.ndarray:
@@ -63,8 +64,9 @@ def sma_weights(fitness: np.ndarray, best, worst, rng: np.random.Generator, uppe
 
 
 def sma_a(iteration: int, max_iter: int) -> float:
-    """Eq. (21): a = arctanh(1 - it/Max_it), with it counted from 1 so that a stays finite."""
-    return float(np.arctanh(max(1.0 - (iteration + 1) / max_iter, 0.0)))
+    """Eq. (21): a = arctanh(1 - it/Max_it), with it counted from 1 so that a stays finite (also when
+    1 - 1/Max_it rounds to 1.0 for Max_it > 2^53: the argument stays below 1)."""
+    return float(np.arctanh(min(max(1.0 - (iteration + 1) / max_iter, 0.0), ALMOST_ONE)))
 
 
 def sma_b(iteration: int, max_iter: int) -> float:
