@@ -306,6 +306,8 @@ def test_mission_upload_download_and_clear(service):
     assert box.last("MISSION_ACK")[-1].type == mavlink2.MAV_MISSION_INVALID_SEQUENCE
     svc.handle(link, _msg(mavlink2.MAVLink_mission_clear_all_message(1, 1, 0)), 2.0)
     assert box.last("MISSION_ACK")[-1].type == mavlink2.MAV_MISSION_ACCEPTED and committed[0] == []
+    svc.handle(link, _msg(mavlink2.MAVLink_mission_request_list_message(1, 1, 0)), 2.0)
+    assert box.last("MISSION_COUNT")[-1].count == 0  # a download after the clear finds nothing
 
 
 def test_fence_and_rally_are_stored_separately(service):
@@ -316,6 +318,16 @@ def test_fence_and_rally_are_stored_separately(service):
         for seq in range(n):
             svc.handle(link, _msg(_item(seq, mission_type, frame=5)), 0.0)
     assert [len(svc.stores[t]) for t in (0, 1, 2)] == [0, 2, 1]
+
+    def counts():
+        for t in (1, 2):
+            svc.handle(link, _msg(mavlink2.MAVLink_mission_request_list_message(1, 1, t)), 0.0)
+        return [m.count for m in box.last("MISSION_COUNT")[-2:]]
+    assert counts() == [2, 1]
+    svc.handle(link, _msg(mavlink2.MAVLink_mission_clear_all_message(1, 1, 1)), 0.0)  # the fence only
+    assert box.last("MISSION_ACK")[-1].mission_type == 1 and counts() == [0, 1]
+    svc.handle(link, _msg(mavlink2.MAVLink_mission_clear_all_message(1, 1, mavlink2.MAV_MISSION_TYPE_ALL)), 0.0)
+    assert box.last("MISSION_ACK")[-1].type == mavlink2.MAV_MISSION_ACCEPTED and counts() == [0, 0]
     svc.handle(link, _msg(mavlink2.MAVLink_mission_count_message(1, 1, 1, 9)), 0.0)
     assert box.last("MISSION_ACK")[-1].type == mavlink2.MAV_MISSION_UNSUPPORTED
 
