@@ -13,7 +13,8 @@ from tests.test_autopilot_support import DEPTH_MASK, armed_in, make_sim, send_lo
 NAN = math.nan
 
 
-def _fly_with_dvl_dropout(sim, seconds: float, dropout: tuple[float, float], send, every: float = 0.5):
+def _fly_with_dvl_dropout(sim, seconds: float, dropout: tuple[float, float], send, every: float = 0.5,
+                          at=None):
     """Step plant and autopilot directly, blanking the DVL velocity inside the ``dropout`` window (s)."""
     ap, plant = sim.autopilot, sim.plant
     k_send = int(round(every / plant.dt))
@@ -25,6 +26,8 @@ def _fly_with_dvl_dropout(sim, seconds: float, dropout: tuple[float, float], sen
         ap.observe(s)
         if i % k_send == 0:
             assert send(sim).accepted
+        if at is not None:
+            at(sim)
         plant.step(ap.update(plant.t, s))
         st = ap.status()
         rows.append((plant.t, plant.eta[2], plant.eta[5], plant.nu[0], plant.actuators[2], st.aspd_error))
@@ -46,3 +49,13 @@ def test_dvl_velocity_dropout_keeps_depth_heading_and_speed():
     assert rpm[blind].min() > 800.0                                # the propeller never stopped
     assert np.all(np.isfinite(aspd))                               # telemetry never NaN
     assert abs(u[-1] - 1.5) < 0.05                                 # and the DVL loop takes over again
+
+
+def test_speed_change_without_dvl_velocity_follows_the_rpm_map():
+    sim = armed_in(make_sim(z=10.0, u=1.5), SubMode.GUIDED, speed=1.5)
+    slow_down = lambda s: s.time_s >= 15.0 and s.autopilot.speed_override == 1.5 and \
+        s.autopilot.change_speed(s.time_s, 1, 1.0)
+    rows = _fly_with_dvl_dropout(sim, 45.0, (10.0, 60.0), lambda s: send_local(s, DEPTH_MASK, z=10.0, yaw=0.0),
+                                 at=slow_down)
+    t, u = rows[:, 0], rows[:, 3]
+    assert abs(u[t > 40.0].mean() - 1.0) < 0.08                    # blind, yet at the new speed

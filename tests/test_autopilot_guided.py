@@ -88,6 +88,11 @@ def test_posvel_target_tracks_a_moving_point():
     err = np.hypot(rows[:, 1] - (20.0 + 1.2 * k), rows[:, 2] - 10.0)
     assert err[-1] < 2.0 and err[rows[:, 0] > 70.0].max() < 3.0
     assert abs(rows[-1, 3] - 6.0) < 0.2
+    # between setpoints 2 s apart the point moves on with its velocity (feed-forward): the vehicle keeps up
+    rows = fly(sim, 30.0, send, every=2.0)
+    k = rows[:, 0] - start
+    err = np.hypot(rows[:, 1] - (20.0 + 1.2 * k), rows[:, 2] - 10.0)
+    assert err.max() < 0.3                                           # without it: ~1 m behind on average
 
 
 def test_attitude_target_holds_heading_and_pitch_with_thrust_as_surge():
@@ -109,6 +114,8 @@ def test_global_position_target_relative_alt_is_depth():
     assert r.accepted
     t = sim.autopilot.guided
     assert math.isclose(t.x, 60.0, abs_tol=1e-3) and abs(t.y) < 1e-3 and t.z == 7.0
+    assert send_global(sim, POSITION_MASK, lat, lon, 2.0).accepted and sim.autopilot.guided.z == -2.0   # above
+    assert send_global(sim, POSITION_MASK, lat, lon, -7.0).accepted
     rows = fly(sim, 45.0, lambda s: send_global(s, POSITION_MASK, lat, lon, -7.0))
     assert np.hypot(rows[:, 1] - 60.0, rows[:, 2]).min() < 3.0
 

@@ -92,6 +92,9 @@ def test_stabilize_holds_heading_and_yaw_stick_turns():
     assert turned > 0.6 * sim.params.get("PILOT_YAW_RATE") * 10.0      # heading rate from the stick
     rows = fly(sim, 15.0, hold)
     assert abs(math.degrees(rows[-1, 6]) - math.degrees(rows[0, 6])) < 10.0   # released: holds
+    rows = fly(sim, 8.0, lambda s: ap.manual_control(s.time_s, 600, 0, 1000, 0))    # z stick up: nose up
+    pitch_max = sim.params.get("PITCH_MAX")
+    assert math.degrees(rows[-1, 5]) > 0.7 * pitch_max and rows[-1, 3] < rows[0, 3] - 1.0   # climbs
 
 
 def test_alt_hold_holds_depth_and_the_throttle_stick_changes_it():
@@ -205,7 +208,9 @@ def test_joystick_buttons_ardusub_defaults_act_on_press_not_hold():
     assert ap.armed
     press(1 << 2)                                                  # 2: depth hold
     assert ap.mode == SubMode.ALT_HOLD
-    press(1 << 2)                                                  # still held: nothing new
+    assert ap.set_mode(sim.time_s, SubMode.GUIDED).accepted
+    press(1 << 2)                                                  # still held: no second press
+    assert ap.mode == SubMode.GUIDED
     press((1 << 2) | (1 << 3))                                     # 3 pressed while 2 is held: STABILIZE
     assert ap.mode == SubMode.STABILIZE
     press(0)
