@@ -7,7 +7,7 @@ Sections, printed and written to ``tests/benchmarks/results/compress.md``:
 1. batched evaluation throughput of eq. (33) (subsets/s; target >= 20,000);
 2. Table 2 on the built-in route: SMA, AFSA, PSO, CCS, iSMA at the paper's parameters and equal budgets,
    plus greedy, local and auto; each averaged over 10 seeds (K, Phi mean and sd, evaluations, seconds);
-   target iSMA <= 10 s;
+   and iSMA alone at the paper's full schedule, wall and CPU seconds (target <= 10 s);
 3. the Np sweep {120, 160, 200, 240} and the delta sweep {20, 25, 30, 35} of Figs. 11-12 (iSMA);
 4. auto against 100 times its time: the reference is the best of auto's own runs, of the methods of
    Table 2 (built-in route only) and of a long iterated local search with 100x auto's time (target: within
@@ -175,6 +175,18 @@ def sweep(route, name: str, values, seeds, budget, tasks: Tasks) -> dict:
     return out
 
 
+def isma_paper_schedule(route, seeds) -> list[tuple[int, float, float, float]]:
+    """iSMA with Section 5's full schedule (100,200 evaluations): (seed, wall s, CPU s, load) per run."""
+    rows = []
+    for seed in seeds:
+        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+        cpu, wall = time.process_time(), time.perf_counter()
+        result = compress(route, "isma", seed=seed)
+        rows.append((seed, time.perf_counter() - wall, time.process_time() - cpu, load))
+        assert result.evaluations == 20 * 10 * 501
+    return rows
+
+
 # --- 4./5. auto against long runs -----------------------------------------------------------------
 def auto_check(routes: dict, auto_seeds, factor: int, extra_best: dict, tasks: Tasks) -> list[dict]:
     rows = []
@@ -207,7 +219,7 @@ def auto_check(routes: dict, auto_seeds, factor: int, extra_best: dict, tasks: T
 
 
 # --- report ---------------------------------------------------------------------------------------
-def report(info, args, thr, t2, np_sweep, delta_sweep, autos, seeds, budget) -> str:
+def report(info, args, thr, t2, np_sweep, delta_sweep, autos, seeds, budget, paper_isma) -> str:
     L = ["# Compression benchmark (eq. 33, Table 2, Figs. 11-12)", ""]
     L.append(f"Machine: {info['nproc']} cores, {info['cpu']}; Python {info['python']}, numpy {info['numpy']}, "
              f"scipy {info['scipy']}; {info['date']}; commit {info['commit']}; load average at start "
@@ -234,6 +246,14 @@ def report(info, args, thr, t2, np_sweep, delta_sweep, autos, seeds, budget) -> 
         pk, pphi, ps = PAPER_TABLE2.get(m, ("", "", ""))
         L.append(f"| {m} | {pk} | {pphi} | {ps} | {s['K']:.1f} | {s['phi']:.5f} | {s['sd']:.5f} | "
                  f"{s['best']:.5f} | {s['evals']:,.0f} | {s['seconds']:.2f} |")
+    L.append("")
+    L.append("iSMA with the paper's full schedule (n_o 10 x Max_iter1 20 x (Max_iter2 500 + 1) = 100,200 "
+             "evaluations; target <= 10 s):")
+    L.append("")
+    L.append("| seed | wall s | CPU s | load average at start |")
+    L.append("|---:|---:|---:|---:|")
+    for seed, wall, cpu, load in paper_isma:
+        L.append(f"| {seed} | {wall:.2f} | {cpu:.2f} | {load:.2f} |")
     L.append("")
     for title, data, name in (("Np", np_sweep, "np_virtual"), ("delta", delta_sweep, "delta")):
         fig = "11" if name == "np_virtual" else "12"
@@ -285,8 +305,9 @@ def main(argv=None) -> int:
     sweep_budget = 5_000 if args.quick else budget
     routes = {"builtin": route, **unseen_routes()}
     auto_seeds = (0, 1) if args.quick else (0, 1, 2)
+    paper_seeds = (0,) if args.quick else (0, 1, 2)
     total = (len(TABLE2_METHODS) * len(seeds) + (len(NP_SWEEP) + len(DELTA_SWEEP)) * len(sweep_seeds)
-             + len(routes))
+             + len(routes) + len(paper_seeds))
     tasks = Tasks(total)
     try:
         thr = throughput(route, seconds=0.5 if args.quick else 2.0)
@@ -296,6 +317,11 @@ def main(argv=None) -> int:
         for m, s in t2.items():
             print(f"table 2: {m:7s} K {s['K']:.1f} Phi {s['phi']:.5f} +- {s['sd']:.5f} "
                   f"evals {s['evals']:,.0f} {s['seconds']:.2f} s", flush=True)
+        paper_isma = isma_paper_schedule(route, paper_seeds)
+        for seed, wall, cpu, load in paper_isma:
+            tasks.step(f"isma paper schedule seed {seed}")
+            print(f"isma paper schedule seed {seed}: {wall:.2f} s wall, {cpu:.2f} s CPU (load {load:.2f})",
+                  flush=True)
         np_sweep = sweep(route, "np_virtual", NP_SWEEP, sweep_seeds, sweep_budget, tasks)
         delta_sweep = sweep(route, "delta", DELTA_SWEEP, sweep_seeds, sweep_budget, tasks)
         for name, data in (("Np", np_sweep), ("delta", delta_sweep)):
@@ -309,7 +335,7 @@ def main(argv=None) -> int:
                   f"reference {r['reference']:.6f}", flush=True)
     finally:
         tasks.close()
-    text = report(info, args, thr, t2, np_sweep, delta_sweep, autos, seeds, budget)
+    text = report(info, args, thr, t2, np_sweep, delta_sweep, autos, seeds, budget, paper_isma)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text)
     print(f"wrote {args.out}")
