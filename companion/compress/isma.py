@@ -26,6 +26,16 @@ Structure (Fig. 10):
   re-evaluated at the new K (n_o evaluations per outer iteration).
 With the paper's parameters the full schedule is Max_iter1 * n_o * (Max_iter2 + 1) = 100,200 evaluations;
 a smaller budget shortens Max_iter2 to fit.
+
+Checked against the references (interpretations, not errors):
+- p = tanh|S - DF| (eq. 20) is the raw fitness gap, as in Li's MATLAB SMA and mealpy's OriginalSMA (neither
+  normalises it). Eq. (33) values differ by ~1e-3 here, so p ~ 1e-3 and the contraction (eq. 23) makes
+  almost every component; we keep the equation rather than invent a normalisation.
+- Eq. (31) as printed lacks the squares of Mininno et al.'s variance update; we use winner^2 - loser^2.
+- Eq. (32) gives one weight per mould (the paper writes Weight^it without a component index), where
+  Li's eq. (22) draws r_C per component; condition_cSMA is read as "uniform draw < wig".
+- The compact contraction vc x uses a PV sample for x (there is no individual), and the Levy move of
+  eq. (27) starts from the elite.
 """
 
 from __future__ import annotations
