@@ -183,7 +183,7 @@ def test_orbit_feed_forward_does_not_leak_into_the_next_mode():
         assert ap.set_mode(sim.time_s, SubMode.POSHOLD).accepted
         fly(sim, 5.0)
         assert ap.set_mode(sim.time_s, mode).accepted
-        fly(sim, 0.1)
+        fly(sim, 0.1, lambda s: ap.manual_control(s.time_s, 0, 0, 500, 0))   # piloted (unpiloted ALT_HOLD orbits)
         assert ap._ref_yaw_rate == 0.0, mode
 
 

@@ -8,6 +8,8 @@ Modes (ArduSub numbers, ``protocols.ardusub.SubMode``) and how an under-actuated
   full stick), pitch from the z stick (centre = level, full = +-PITCH_MAX), propeller from x as in MANUAL.
 * ALT_HOLD 2 (depth hold): heading hold as STABILIZE, depth hold (z stick = depth rate up to
   WPNAV_SPEED_UP/DN), surge speed from x (centre = LOIT_SPEED; a torpedo needs way on to hold depth).
+  Without live pilot input (none for FS_PILOT_TIMEOUT, as in the GCS failsafe's depth hold) it holds (orbits)
+  where the input stopped, at the depth-hold target, instead of running straight on.
 * SURFACE 9: heading hold, climb with the depth loop at cruise speed; once shallower than SURFACE_DEPTH
   ("Surfaced") the propeller stops and the fins centre; if it sinks 0.5 m again it climbs again.
 * GUIDED 4: fly the latest target (see ``sitl.autopilot.guided``); without one, or after it expires, hold.
@@ -508,6 +510,7 @@ class Autopilot:
         self.target_timeout = False
         self._surfaced = False
         self._auto_holding = False
+        self._alt_hold_orbit = False
         self._position_target: PositionTarget | None = None
         self._min_depth_ref = 0.0
         self._ref_yaw_rate = 0.0                  # heading-rate feed-forward (orbits, yaw_rate targets), rad/s
@@ -618,6 +621,20 @@ class Autopilot:
     def _run_alt_hold(self, now: float, s, dt: float) -> None:
         x, _, z, _ = self._sticks(now)
         cfg = self.cfg
+        if now - self._pilot_t > cfg.FS_PILOT_TIMEOUT:
+            # no pilot (never, or the sticks timed out; e.g. the GCS failsafe's depth hold): an ROV with centred
+            # sticks stays put, a torpedo with "centred" sticks would run straight on for ever, so it holds
+            # (orbits) where the pilot input stopped, at the depth-hold target
+            if not self._alt_hold_orbit:
+                self._alt_hold_orbit = True
+                self._hold_here(s, depth=self._ref_depth)
+            hx, hy, _, r = self._hold
+            self._hold = (hx, hy, clamp(self._ref_depth, 0.0, self._depth_limit()), r)
+            self._fly_hold(s)
+            return
+        if self._alt_hold_orbit:                  # the pilot is back: heading hold from where it is now
+            self._alt_hold_orbit = False
+            self._ref_heading = wrap_2pi(s.yaw_rad)
         self._pilot_heading(now, dt)
         self._vertical, self._thrust = V_DEPTH, T_SPEED
         climb = (z - 500) / 500.0
