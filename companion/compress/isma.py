@@ -53,6 +53,7 @@ from companion.compress.operators import (
     sma_a,
     sma_b,
     sma_weights,
+    truncated_gaussian_terms,
     update_perturbation_vector,
 )
 from companion.compress.problem import CompressionProblem
@@ -141,10 +142,11 @@ class ISMA(Optimizer):
         weight = sma_weights(last_fit, elite_fit, worst_fit, rng, rng.random(n_o) < p.wig)  # eq. (32)
         prob = np.tanh(np.abs(last_fit - elite_fit))  # eq. (20)
         near = rng.random((n_o, D)) < prob[:, None]  # components that approach the elite
-        cand = rng.uniform(-b, b, (n_o, D)) * sample_truncated_gaussian(rng, mu, sigma)  # eq. (23)
+        s, lo, span = terms = truncated_gaussian_terms(mu, sigma)  # the erf work, once per iteration
+        cand = rng.uniform(-b, b, (n_o, D)) * sample_truncated_gaussian(rng, mu, sigma, terms=terms)  # eq. (23)
         if near.any():  # eq. (19), x_A and x_B drawn from the PV only where they are used
             i, d = np.nonzero(near)
-            x_a, x_b = sample_truncated_gaussian(rng, mu[i, d], sigma[i, d], count=2)
+            x_a, x_b = sample_truncated_gaussian(rng, mu[i, d], None, count=2, terms=(s[i, d], lo[i, d], span[i, d]))
             cand[i, d] = elite[i, d] + rng.uniform(-a, a, i.size) * (weight[i] * x_a - x_b)
         levy = rng.random(n_o) < p.z2
         if levy.any():  # eq. (27) in place of the random move of eq. (25)

@@ -33,13 +33,20 @@ def levy_steps(rng: np.random.Generator, shape, beta: float = LEVY_BETA) -> np.n
     return u / np.abs(v) ** (1 / beta)
 
 
-def sample_truncated_gaussian(rng: np.random.Generator, mu: np.ndarray, sigma: np.ndarray,
-                              count: int | None = None) -> np.ndarray:
-    """Draws from N(mu, sigma^2) truncated to [-1, 1], by the inverse of eq. (29): one per element, or
-    ``count`` per element (shape (count, *mu.shape)) sharing the erf terms."""
+def truncated_gaussian_terms(mu, sigma) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The PV's terms of eq. (29): sqrt2 delta, erf((mu+1)/(sqrt2 delta)) and the CDF's denominator."""
     s = SQRT2 * sigma
     lo = erf((mu + 1.0) / s)  # erf((mu+1)/(sqrt2 delta)) in eq. (29)
     span = lo + erf((1.0 - mu) / s)  # denominator of eq. (29)
+    return s, lo, span
+
+
+def sample_truncated_gaussian(rng: np.random.Generator, mu: np.ndarray, sigma: np.ndarray,
+                              count: int | None = None, terms=None) -> np.ndarray:
+    """Draws from N(mu, sigma^2) truncated to [-1, 1], by the inverse of eq. (29): one per element, or
+    ``count`` per element (shape (count, *mu.shape)) sharing the erf terms. ``terms``: the
+    ``truncated_gaussian_terms`` of (mu, sigma) if already known (then ``sigma`` is not used)."""
+    s, lo, span = truncated_gaussian_terms(mu, sigma) if terms is None else terms
     u = rng.random(np.shape(mu) if count is None else (count, *np.shape(mu)))
     x = mu + s * erfinv(np.clip(u * span - lo, -1 + 1e-15, 1 - 1e-15))
     return np.clip(x, -1.0, 1.0)
