@@ -208,8 +208,12 @@ class CompressionProblem:
         rows, knots = np.nonzero(masks)
         counts = np.bincount(rows, minlength=len(masks))
         ends = np.cumsum(counts)
-        block, points, err = self._block_errors(knots, ends - counts, ends - 1)
-        return block, points, err, counts
+        first = ends - counts
+        pieces = self._fit(knots, first, ends - 1)
+        # the rows between knots straight from the masks: block, row, and the stacked piece they lie on
+        block, points = np.nonzero(~masks)
+        piece = np.cumsum(masks, axis=1)[block, points] + (first[block] - 1)
+        return block, points, self._errors_at(pieces, piece, points), counts
 
     def _block_errors(self, knots, first, last, left_slope=None, right_slope=None):
         """Fit the stacked blocks and evaluate eq. (33)'s error terms at the rows between their knots
