@@ -299,6 +299,7 @@ def test_mavsdk_telemetry_arm_mission_download_and_upload(start_sitl):
     (["--instance", "-1"], "--instance"),
     (["--params", "/nonexistent/dir/sitl.parm"], "does not exist"),
     (["--params", "/tmp"], "directory"),
+    (["--out", "udp:127.0.0.1:65530", "--instance", "1"], "beyond 65535"),
 ])
 def test_cli_mistakes_get_one_line_and_exit_2(args, expected):
     proc = subprocess.run([sys.executable, "-m", "sitl", "--listen", f"tcp:127.0.0.1:{free_port()}", *args],

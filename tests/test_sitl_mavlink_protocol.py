@@ -138,6 +138,9 @@ def test_parse_endpoint_rejects_with_one_line(text):
 def test_instance_offsets_ports_but_not_serial():
     assert parse_endpoint("tcp:127.0.0.1:5760", "listen").offset(2).port == 5780
     assert parse_endpoint("/dev/ttyS0,115200", "listen").offset(2).device == "/dev/ttyS0"
+    assert parse_endpoint("udp:127.0.0.1:65525", "out").offset(1).port == 65535
+    with pytest.raises(InputError, match="instance 2 moves udpout:127.0.0.1:65525 to port 65545"):
+        parse_endpoint("udp:127.0.0.1:65525", "out").offset(2)
 
 
 # --- streams -------------------------------------------------------------------------------------------

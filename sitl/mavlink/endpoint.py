@@ -49,7 +49,11 @@ class EndpointSpec:
     def offset(self, instance: int) -> "EndpointSpec":
         if self.kind == "serial" or instance == 0:
             return self
-        return EndpointSpec(self.kind, self.host, self.port + INSTANCE_PORT_STRIDE * instance)
+        port = self.port + INSTANCE_PORT_STRIDE * instance
+        if port > 65535:
+            raise InputError("--instance", None, None,
+                             f"instance {instance} moves {self} to port {port}, beyond 65535")
+        return EndpointSpec(self.kind, self.host, port)
 
     def __str__(self) -> str:
         if self.kind == "serial":
