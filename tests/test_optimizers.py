@@ -214,6 +214,16 @@ def test_isma_candidates_approach_the_elite_or_contract_by_p():
     assert 0.5 * sma_b(it, max_iter) < np.abs(cand).max() <= sma_b(it, max_iter)
 
 
+def test_isma_outer_levy_flight_starts_from_the_moulds_own_position():
+    """Eq. (27): x_i + alpha Levy(beta), not a jump from the best mould."""
+    opt = make_optimizer("isma", z1=1.0)  # every outer move is the Levy flight
+    rng = np.random.default_rng(4)
+    k_pos, fitness = np.array([-0.9, 0.9]), np.array([0.08, 0.09])  # mould 0 is the best
+    moved = np.array([opt._outer_step(rng, k_pos, fitness, -0.9, 0.08, 3) for _ in range(300)])
+    assert np.median(moved[:, 1]) == pytest.approx(0.9, abs=0.1)
+    assert np.median(moved[:, 0]) == pytest.approx(-0.9, abs=0.1)
+
+
 class FixedFitness:
     """A stand-in problem whose batch evaluation returns given values."""
 

@@ -8,7 +8,8 @@ Structure (Fig. 10):
 - OUTER loop, Max_iter1 iterations over a population of n_o slime moulds, each a number of points K
   (encoded in [-1, 1] between lb1 and n, see ``encoding.py``). Its fitness is the best Phi (eq. 33) its
   inner loop found at that K. The moulds move by SMA (eqs. 19-24, weights eq. 22) with a Levy flight
-  (eq. 27, step alpha1) in place of the random move (eq. 25), chosen with probability z1.
+  (eq. 27, x_i + alpha1 Levy from the mould's own position) in place of the random move (eq. 25),
+  chosen with probability z1.
 - INNER loop, Max_iter2 iterations per outer iteration, one compact slime mould per outer mould: a
   perturbation vector (mu, delta) per interior row over random keys in [-1, 1], sampled through the
   inverse truncated-Gaussian CDF (eqs. 28-29). Each iteration makes one candidate per mould:
@@ -166,7 +167,7 @@ class ISMA(Optimizer):
         new = np.empty(n_o)
         for i in range(n_o):
             if rng.random() < p.z1:
-                new[i] = best_k_pos + p.alpha1 * levy_steps(rng, 1)[0]
+                new[i] = k_pos[i] + p.alpha1 * levy_steps(rng, 1)[0]  # eq. (27): from the mould's own x_i
             elif rng.random() < prob[i]:
                 ia, ib = rng.choice(n_o, 2, replace=False)
                 new[i] = best_k_pos + rng.uniform(-a, a) * (weight[i] * k_pos[ia] - k_pos[ib])  # eq. (19)
