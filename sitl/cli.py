@@ -118,6 +118,8 @@ def build_server(args):
     """Validate every option (InputError on a mistake), build the Simulator and the open SitlServer."""
     from sitl.mavlink.server import SitlServer
 
+    if args.seed < 0:  # numpy's default_rng refuses it deep inside the Simulator, which blamed --scenario
+        raise InputError("--seed", None, None, f"must be a non-negative integer, got {args.seed}")
     if args.instance < 0:
         raise InputError("--instance", None, None, f"must be >= 0, got {args.instance}")
     sysid = args.sysid + args.instance

@@ -297,6 +297,7 @@ def test_mavsdk_telemetry_arm_mission_download_and_upload(start_sitl):
     (["--signing-key-file", "/nonexistent/key"], "/nonexistent/key"),
     (["--scenario", "no_such_scenario"], "no such scenario"),
     (["--instance", "-1"], "--instance"),
+    (["--seed", "-1"], "--seed"),
     (["--params", "/nonexistent/dir/sitl.parm"], "does not exist"),
     (["--params", "/tmp"], "directory"),
     (["--out", "udp:127.0.0.1:65530", "--instance", "1"], "beyond 65535"),
