@@ -421,6 +421,28 @@ def test_udpin_endpoint_gives_each_peer_its_own_link():
             p.close()
 
 
+
+def test_udp_out_to_a_broadcast_address_reaches_the_gcs():
+    """--out udp:BROADCAST:PORT works (SO_BROADCAST); tested on the loopback broadcast address only."""
+    import socket as so
+
+    from tests.conftest import free_port
+
+    port = free_port(so.SOCK_DGRAM)
+    gcs = so.socket(so.AF_INET, so.SOCK_DGRAM)
+    srv = make_server(out=[EndpointSpec("udpout", "127.255.255.255", port)])
+    try:
+        gcs.bind(("0.0.0.0", port))  # a broadcast arrives at a socket bound to the wildcard address
+        gcs.settimeout(5)
+        srv.open()
+        for _ in range(5):
+            srv.step_once()
+        msgs = mavlink2.MAVLink(None).parse_buffer(gcs.recv(65536)) or []
+        assert msgs and msgs[0].get_type() == "HEARTBEAT" and msgs[0].get_srcSystem() == 1
+    finally:
+        srv.close()
+        gcs.close()
+
 def test_params_file_persists_across_restarts_and_bad_files_are_one_line(tmp_path):
     from protocols.errors import InputError
     from sitl.cli import build_parser, build_server

@@ -361,6 +361,9 @@ class UdpClient(_DatagramTransport):
 
     def open(self) -> None:
         self._bind("127.0.0.1" if self.spec.host in ("127.0.0.1", "localhost") else "0.0.0.0", 0)
+        # a subnet broadcast address (e.g. --out udp:192.168.1.255:14550 for every GCS on the LAN) needs
+        # SO_BROADCAST; without it every datagram fails with EACCES and the GCS sees nothing
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
         addr = (self.spec.host, self.spec.port)
         self.link = self.make_link(f"udpout:{self.spec.host}:{self.spec.port}", self._send_to(addr), stream=False)
         self.links.append(self.link)
