@@ -38,6 +38,7 @@ A_K = 5e-4  # penalty per interpolation point
 POSITION_WEIGHT = 1.0  # per metre of position error
 HEADING_WEIGHT = 1.0  # per radian of heading error
 CHUNK_SUBSETS = 128  # subsets per stacked solve: larger batches run in chunks that stay in cache
+PIECES_PER_POINT = 2  # eq. (16)'s coefficients per evaluated row once pieces outnumber rows 2:1
 _gtsv = lapack.dgtsv  # tridiagonal solve with partial pivoting, all four channels at once
 
 
@@ -292,12 +293,15 @@ class CompressionProblem:
 
     def _errors_at(self, pieces: "_Pieces", piece, points) -> np.ndarray:
         """Eq. (33) error terms at route rows ``points`` evaluated on pieces ``piece`` (Horner, eq. 16)."""
-        h = pieces.h[piece]
-        m = pieces.m[:, piece]
-        s0 = pieces.s[:, piece]
-        s1 = pieces.s[:, piece + 1]
+        per_row = piece.size * PIECES_PER_POINT < pieces.h.size  # most rows are knots (large K)
+        if per_row:  # eq. (16)'s coefficients only for the pieces that hold rows
+            h, m, s0, s1 = pieces.h[piece], pieces.m[:, piece], pieces.s[:, piece], pieces.s[:, piece + 1]
+        else:  # rows fill the pieces (windows, small K): every piece once, then gathered
+            h, m, s0, s1 = pieces.h, pieces.m, pieces.s[:, :-1], pieces.s[:, 1:]
         c2 = (3.0 * m - 2.0 * s0 - s1) / h  # Matlab coefs(i, 2), eq. (16)
         c3 = (s0 + s1 - 2.0 * m) / (h * h)  # coefs(i, 1)
+        if not per_row:
+            c2, c3, s0 = c2[:, piece], c3[:, piece], s0[:, piece]
         dt = self.t[points] - pieces.tk[piece]
         val = c3
         for c in (c2, s0, pieces.yk[:, piece]):
