@@ -204,3 +204,9 @@ def test_nan_params_mean_defaults_as_mavlink_allows():
     r = ap.set_mission([HOME_ITEM, item])
     assert r.accepted, r.reason
     assert ap.mission[1] is item                       # what was uploaded is what a download returns
+
+
+def test_set_current_names_the_empty_mission():
+    sim = make_sim()
+    r = sim.autopilot.set_mission_current(0)
+    assert not r.accepted and r.reason == "no mission loaded"

@@ -179,7 +179,9 @@ class MissionExecutor:
         return len(self.steps) >= 2
 
     def set_current(self, seq: int) -> CommandResult:
-        if not 0 <= seq < max(len(self.steps), 1) or not self.steps:
+        if not self.steps:
+            return CommandResult.denied("no mission loaded")
+        if not 0 <= seq < len(self.steps):
             return CommandResult.denied(f"seq {seq} outside mission 0..{len(self.steps) - 1}")
         self.current = max(1, seq) if len(self.steps) > 1 else 0
         if self.phase != PHASE_IDLE:
