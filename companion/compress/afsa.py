@@ -2,13 +2,18 @@
 "Artificial fish swarm algorithm: a survey of the state-of-the-art", AI Review 2014).
 
 Each fish tries the swarm and the follow behaviour and keeps the better result; a behaviour that finds
-nothing falls back to prey, and prey that finds nothing makes a random move:
+nothing falls back to prey (trials are evaluated only for those fish), and prey that finds nothing makes
+a random move:
 - prey: up to ``try_number`` random points within ``visual``; move one ``step`` towards the first better
   one; else a random move within ``visual``.
 - swarm: towards the centre of the fish within ``visual`` if the centre is better and not crowded
   (n_f / N < crowd).
 - follow: towards the best fish within ``visual`` if it is better and not crowded.
 Distances are Euclidean in [-1, 1]^(n-1); visual and step are fractions of the space's diameter.
+Measured (review R4): on the 215-point route (213 dimensions) two fish are ~12 apart (random points in
+a cube concentrate near 0.41 diameters) while visual = 0.15 diameters = 4.4, so no fish ever sees
+another: swarm and follow never fire and AFSA runs as prey + random moves only. Left as it is (a
+larger visual also widens the prey trials); Table 2's AFSA column should be read that way.
 All fish's trials of one behaviour are evaluated in one batch. Decoding: ``encoding.KeyEncoding``.
 """
 
@@ -46,20 +51,27 @@ class AFSA(PopulationOptimizer):
             if has.any():
                 centre_fit[has] = problem.evaluate(enc.masks(centre[has]))
             go = has & (centre_fit < fit) & (n_f / N < self.crowd)
-            swarm = self._prey(problem, enc, rng, X, fit, visual, step)
-            swarm[go] = self._towards(rng, X[go], centre[go], step)
+            swarm = self._move_or_prey(problem, enc, rng, X, fit, go, centre, visual, step)
             # follow: the best visible fish
             masked = np.where(near, fit[None, :], np.inf)
             leader = np.argmin(masked, axis=1)
             leader_fit = masked[np.arange(N), leader]
             go = has & (leader_fit < fit) & (n_f / N < self.crowd)
-            follow = self._prey(problem, enc, rng, X, fit, visual, step)
-            follow[go] = self._towards(rng, X[go], X[leader[go]], step)
+            follow = self._move_or_prey(problem, enc, rng, X, fit, go, X[leader], visual, step)
             both = np.clip(np.concatenate([swarm, follow]), -1.0, 1.0)
             both_fit = problem.evaluate(enc.masks(both))
             pick = both_fit[N:] < both_fit[:N]
             X = np.where(pick[:, None], both[N:], both[:N])
             fit = np.where(pick, both_fit[N:], both_fit[:N])
+
+    def _move_or_prey(self, problem, enc, rng, X, fit, go, target, visual, step):
+        """A behaviour's move towards ``target`` where it applies (``go``); prey for the other fish only,
+        so no evaluations are spent on prey trials whose result would be discarded."""
+        out = np.empty_like(X)
+        out[go] = self._towards(rng, X[go], target[go], step)
+        if not go.all():
+            out[~go] = self._prey(problem, enc, rng, X[~go], fit[~go], visual, step)
+        return out
 
     @staticmethod
     def _towards(rng, x, target, step):
