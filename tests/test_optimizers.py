@@ -224,6 +224,21 @@ def test_isma_outer_levy_flight_starts_from_the_moulds_own_position():
     assert np.median(moved[:, 0]) == pytest.approx(-0.9, abs=0.1)
 
 
+def test_afsa_moves_towards_its_target_and_preys_only_where_the_move_does_not_apply(route):
+    opt = make_optimizer("afsa")
+    problem = CompressionProblem.from_route(route)
+    enc = KeyEncoding(route.n)
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-1, 1, (4, enc.dim))
+    fit = problem.objective_unbudgeted(enc.masks(X))
+    go, target = np.array([True, True, False, True]), rng.uniform(-1, 1, X.shape)
+    out = opt._move_or_prey(problem, enc, rng, X, fit, go, target, 1.0, 0.5)
+    assert problem.evaluations == opt.try_number  # prey trials for the one fish without a move
+    moved, toward = out[go] - X[go], target[go] - X[go]
+    cosine = (moved * toward).sum(axis=1) / np.linalg.norm(moved, axis=1) / np.linalg.norm(toward, axis=1)
+    np.testing.assert_allclose(cosine, 1.0)
+
+
 class FixedFitness:
     """A stand-in problem whose batch evaluation returns given values."""
 
