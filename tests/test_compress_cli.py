@@ -122,31 +122,43 @@ def test_demo_prints_the_comparison_table(tmp_path):
 
 
 def test_progress_bar_on_a_terminal(route_csv):
-    """With stderr on a pseudo-terminal the rich progress bar is drawn there, stdout stays clean."""
+    """With stderr on a pseudo-terminal the rich progress bar is drawn there, stdout stays clean.
+
+    The terminal is read while the command runs, so a long bar can never fill the pty and block it."""
     import os
     import pty
+    import select
 
     path, _ = route_csv
     master, slave = pty.openpty()
+    drawn = b""
+    proc = None
     try:
-        proc = subprocess.run([sys.executable, "-m", "companion", "compress", str(path), "--method", "sma",
-                               "--budget", "3000", "--json"], stdout=subprocess.PIPE, stderr=slave, timeout=120,
-                              env={**os.environ, "COLUMNS": "100", "TERM": "xterm"})
+        proc = subprocess.Popen([sys.executable, "-m", "companion", "compress", str(path), "--method", "sma",
+                                 "--budget", "3000", "--json"], stdout=subprocess.PIPE, stderr=slave,
+                                env={**os.environ, "COLUMNS": "100", "TERM": "xterm"})
         os.close(slave)
         slave = None
-        drawn = b""
         while True:
-            try:
-                chunk = os.read(master, 65536)
-            except OSError:
+            ready, _, _ = select.select([master], [], [], 0.1)
+            if ready:
+                try:
+                    chunk = os.read(master, 65536)
+                except OSError:  # the child closed the terminal
+                    break
+                if not chunk:
+                    break
+                drawn += chunk
+            elif proc.poll() is not None:
                 break
-            if not chunk:
-                break
-            drawn += chunk
+        out, _ = proc.communicate(timeout=120)
     finally:
         if slave is not None:
             os.close(slave)
         os.close(master)
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait()
     assert proc.returncode == 0
-    assert json.loads(proc.stdout)["evaluations"] == 3000
+    assert json.loads(out)["evaluations"] == 3000
     assert b"sma" in drawn and b"%" in drawn
