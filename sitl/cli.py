@@ -38,12 +38,16 @@ FAULT_FLAGS = (("link_loss", "SIM_LINK_LOSS"), ("link_delay_ms", "SIM_LINK_DELAY
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="ventnav-sitl", description=__doc__.split("\n\n")[0],
+    summary, examples = __doc__.split("\n\n")[:2]
+    p = argparse.ArgumentParser(prog="ventnav-sitl", description=summary.replace("``", ""),
+                                epilog=__doc__[__doc__.index(examples):].replace("::", ":"),
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", default="default", help="scenario name or TOML file (default: default)")
     p.add_argument("--vehicle", default=None, help="vehicle parameter file")
-    p.add_argument("--seed", type=int, default=0, help="random seed for the environment, sensors and link faults")
-    p.add_argument("--dt", type=float, default=0.02, help="physics step in seconds (default 0.02)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="random seed for the environment, sensors and link faults (default: the scenario's)")
+    p.add_argument("--dt", type=float, default=None,
+                   help="physics step in seconds (default: the scenario's, 0.02 s in the built-in ones)")
     p.add_argument("--params", default=None, metavar="FILE",
                    help="ArduPilot .parm file: loaded at start if it exists, saved on every PARAM_SET")
     p.add_argument("--listen", action="append", default=[], metavar="CONN",
@@ -118,14 +122,14 @@ def build_server(args):
     """Validate every option (InputError on a mistake), build the Simulator and the open SitlServer."""
     from sitl.mavlink.server import SitlServer
 
-    if args.seed < 0:  # numpy's default_rng refuses it deep inside the Simulator, which blamed --scenario
+    if args.seed is not None and args.seed < 0:  # numpy's default_rng refuses it deep inside the Simulator, which blamed --scenario
         raise InputError("--seed", None, None, f"must be a non-negative integer, got {args.seed}")
     if args.instance < 0:
         raise InputError("--instance", None, None, f"must be >= 0, got {args.instance}")
     sysid = args.sysid + args.instance
     if not 1 <= sysid <= 255:
         raise InputError("--sysid", None, None, f"sysid + instance must be 1..255, got {sysid}")
-    if not (math.isfinite(args.dt) and 0.001 <= args.dt <= 0.1):
+    if args.dt is not None and not (math.isfinite(args.dt) and 0.001 <= args.dt <= 0.1):
         raise InputError("--dt", None, None, f"must be within 0.001..0.1 s, got {args.dt}")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise InputError("--duration", None, None, f"must be a positive number of seconds, got {args.duration}")
@@ -152,10 +156,10 @@ def build_server(args):
         check_params_path(args.params)
     replay = load_replay(args.replay_inputs) if args.replay_inputs else None
     sim = make_simulator(args)
-    clock = SimClock(dt=sim.dt if hasattr(sim, "dt") else args.dt, speed=speed)
+    clock = SimClock(dt=sim.dt, speed=speed)
     server = SitlServer(sim, sysid=sysid, clock=clock, listen=listen, out=out, signing_key=key,
                         signing_key_path=args.signing_key_file, params_file=args.params, link_outages=outages,
-                        fault_seed=args.seed)
+                        fault_seed=sim.seed)
     for flag, param in FAULT_FLAGS:
         value = getattr(args, flag)
         if value is not None:

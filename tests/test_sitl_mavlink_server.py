@@ -873,3 +873,27 @@ def test_serial_endpoint_over_a_pty():
         srv.close()
         os.close(master)
         os.close(slave)
+
+
+def test_cli_seed_and_dt_default_to_the_scenarios_and_flags_override_them():
+    from sitl.cli import build_parser, build_server
+    from sitl.scenario import load_scenario
+    from tests.conftest import free_port
+
+    pool = load_scenario("pool")
+
+    def start(*extra):
+        args = build_parser().parse_args(["--listen", f"tcp:127.0.0.1:{free_port()}", "--lockstep",
+                                          "--scenario", "pool", *extra])
+        return build_server(args)
+
+    srv = start()
+    try:
+        assert srv.sim.seed == pool.seed and srv.sim.dt == pool.dt
+    finally:
+        srv.close()
+    srv = start("--seed", str(pool.seed + 4), "--dt", "0.01")
+    try:
+        assert srv.sim.seed == pool.seed + 4 and srv.sim.dt == 0.01
+    finally:
+        srv.close()
