@@ -300,3 +300,36 @@ def test_property_any_method_on_any_small_route_gives_a_valid_subset(n, seed, me
     problem = CompressionProblem.from_route(r)
     exact = problem.objective_unbudgeted(problem.mask_from_indices(result.indices)[None])[0]
     assert result.objective == pytest.approx(exact, rel=1e-9)
+
+
+@pytest.mark.parametrize("stretch", [(2, 6), (3, 10)])
+def test_ils_perturbation_stays_inside_its_stretch(stretch):
+    from companion.compress.ils import perturb_stretch
+
+    rng = np.random.default_rng(4)
+    mask = np.zeros(200, dtype=bool)
+    mask[::2] = True
+    mask[-1] = True
+    knots = np.flatnonzero(mask)
+    for _ in range(200):
+        q0 = int(rng.integers(1, knots.size - 1))
+        new = mask.copy()
+        q1 = perturb_stretch(new, knots, q0, rng, stretch)
+        assert q0 + stretch[0] <= q1 or q1 == knots.size - 1
+        assert q1 <= q0 + stretch[1] - 1
+        changed = np.flatnonzero(new != mask)
+        assert changed.size == 0 or (changed.min() >= knots[q0 - 1] and changed.max() <= knots[q1])
+        assert new[0] and new[-1]
+
+
+def test_auto_on_a_long_route_uses_the_many_knot_rule_and_reports_exact_phi():
+    from companion.compress.ils import MANY_KNOTS
+
+    r = random_smooth_route(800, seed=9)
+    local = compress(r, "local")
+    assert local.K >= MANY_KNOTS  # the route exercises the short-stretch repair
+    auto = compress(r, "auto", seed=1, time_limit=0.4)
+    assert auto.objective < local.objective
+    problem = CompressionProblem.from_route(r)
+    assert problem.objective_unbudgeted(problem.mask_from_indices(auto.indices)[None])[0] == pytest.approx(
+        auto.objective, rel=1e-12)
