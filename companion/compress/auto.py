@@ -2,7 +2,7 @@
 
 Greedy removal/merging and best-improvement local descent (``greedy.py``), then iterated local search
 (``ils.py``) until the time limit, the budget, or ``patience`` rounds without improvement. Every reported
-Phi is exact. Default time limit: 1 s for routes up to 500 points, then 1 s per 250 points (4 s at 1000),
+Phi is exact. Default time limit: 1 s for routes up to 500 points, then 1 s per 500 points (2 s at 1000),
 at most 10 s.
 """
 
@@ -17,7 +17,9 @@ from companion.compress.problem import CompressionProblem
 
 SECONDS_BASE = 1.0  # time limit for routes up to POINTS_BASE points
 POINTS_BASE = 500
-SECONDS_PER_POINT_ABOVE = 1.0 / 250
+# measured at 2 s on the 1000-point random route (10 seeds, after deae842): gap to the 100x reference
+# mean 0.19 %, worst 0.41 % (the target is 0.5 %); cut to 1 s the worst seed is 0.45-0.53 %
+SECONDS_PER_POINT_ABOVE = 1.0 / 500
 SECONDS_MAX = 10.0  # default cap for very long routes (the best subset so far is returned)
 # a narrow window makes each ILS round cheap; its cruder predictions are caught by the exact check.
 # Measured (1 s, 2-3 seeds): window 2 beat 3 and 4 on the figure-eight, random-500/1000 and built-in routes
