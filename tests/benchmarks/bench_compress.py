@@ -268,7 +268,7 @@ def report(info, args, thr, t2, np_sweep, delta_sweep, autos, seeds, budget, pap
     L.append("")
     L.append("Reference = best of: a long iterated local search with the factor times auto's time (other seed, "
              "no patience stop), auto's runs, and (built-in route) every Table 2 run. `auto` uses its default "
-             "time limit (1 s up to 500 points, n/250 s above); `1 s` is auto cut to exactly 1 s.")
+             "time limit (1 s up to 500 points, n/500 s above); `1 s` is auto cut to exactly 1 s.")
     L.append("")
     L.append("| route | n | K | auto Phi (mean) | gap mean | gap worst | auto s | auto 1 s gap | reference Phi | long run s |")
     L.append("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
